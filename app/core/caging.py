@@ -1,0 +1,697 @@
+"""Caging sets: minima of g, their floods to the spill level, symmetry families, sections (SPEC §3).
+
+The flood of a minimum X0 rises through the (x, y, theta) grid in increasing g (a priority flood,
+26-connected, theta periodic). Its spill level sigma* is reached when the flood
+
+* pops a cell on the x/y domain edge or next to an infeasible cell: the object escapes ("escape");
+* pops a cell lying more than the persistence tolerance delta below the water level: it has crossed a
+  pass into a deeper basin ("pass").
+
+delta defaults to the grid ripple bound dx + dy, so the flood passes over the false minima that
+sampling a V-shaped valley creates, and basins no deeper than delta are not reported. Minima are
+flooded in increasing g; a minimum already inside an earlier flood is absorbed (its own flood could only
+reach the same spill level, so it is no deeper).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from app.core.geometry import (
+    FloatArray,
+    Symmetry,
+    as_polygon,
+    max_radius,
+    min_width,
+    polygon_area,
+    polygon_centroid,
+    symmetry,
+)
+from app.core.grasping import grasp_grid
+from app.errors import InvalidInputError
+
+__all__ = [
+    "DEFAULT_GRID",
+    "Basin",
+    "BasinFamily",
+    "CageStatus",
+    "CagingResult",
+    "Grid",
+    "Section",
+    "SectionPiece",
+    "caging_set",
+    "make_grid",
+]
+
+DEFAULT_GRID = (81, 81, 180)
+DEFAULT_CELL_BUDGET = 4_000_000
+DEFAULT_CELLS_ACROSS = 10
+
+STOP_PASS, STOP_ESCAPE, STOP_ENCLOSED = 0, 1, 2
+_STOP_NAMES = {STOP_PASS: "pass", STOP_ESCAPE: "escape", STOP_ENCLOSED: "enclosed"}
+
+
+class CageStatus(Enum):
+    CAGED = "caged"
+    NO_CAGE = "no_cage"
+
+
+def _wrap(angle: float | FloatArray) -> float | FloatArray:
+    """Angle to [-pi, pi)."""
+    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi if isinstance(angle, np.ndarray) else (
+        (angle + math.pi) % (2 * math.pi) - math.pi
+    )
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The configuration grid: x, y = linspace(-R, R, n), theta_k = -pi + 2 pi k / nt (SPEC §3)."""
+
+    xs: FloatArray
+    ys: FloatArray
+    thetas: FloatArray
+    radius: float
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return len(self.xs), len(self.ys), len(self.thetas)
+
+    @property
+    def dx(self) -> float:
+        return float(self.xs[1] - self.xs[0])
+
+    @property
+    def dy(self) -> float:
+        return float(self.ys[1] - self.ys[0])
+
+    @property
+    def dtheta(self) -> float:
+        return 2 * math.pi / len(self.thetas)
+
+    @property
+    def cell_volume(self) -> float:
+        """mm^2 rad per cell."""
+        return self.dx * self.dy * self.dtheta
+
+    def config(self, cell: tuple[int, int, int]) -> tuple[float, float, float]:
+        ix, iy, it = cell
+        return float(self.xs[ix]), float(self.ys[iy]), float(self.thetas[it])
+
+    def nearest_cell(self, X: tuple[float, float, float]) -> tuple[int, int, int]:
+        x, y, t = X
+        ix = int(np.clip(round((x - self.xs[0]) / self.dx), 0, len(self.xs) - 1))
+        iy = int(np.clip(round((y - self.ys[0]) / self.dy), 0, len(self.ys) - 1))
+        it = int(round((t + math.pi) / self.dtheta)) % len(self.thetas)
+        return ix, iy, it
+
+
+def make_grid(
+    polygon: FloatArray,
+    pin_radius: float = 0.0,
+    shape: tuple[int, int, int] | None = None,
+    *,
+    cells_across: int = DEFAULT_CELLS_ACROSS,
+    cell_budget: int = DEFAULT_CELL_BUDGET,
+) -> Grid:
+    """The grid for a polygon in the object frame.
+
+    With ``shape`` None the default 81 x 81 x 180 is refined in x and y until the polygon's thinnest
+    extent (its smallest caliper width) spans ``cells_across`` cells, within ``cell_budget`` cells in
+    all: a knife blade 8 mm thick on a 270 mm domain is otherwise one or two cells wide.
+    """
+    radius = max_radius(polygon, np.zeros(2)) + pin_radius
+    if shape is None:
+        nx, _, nt = DEFAULT_GRID
+        width = min_width(polygon) + 2 * pin_radius
+        needed = math.ceil(2 * radius * cells_across / width) + 1
+        cap = int(math.sqrt(cell_budget / nt))
+        nx = max(nx, min(needed, cap))
+        nx += 1 - nx % 2  # odd: x = y = 0 lies on the grid
+        shape = (nx, nx, nt)
+    nx, ny, nt = shape
+    if min(nx, ny) < 5 or nt < 8 or nt % 2:
+        raise InvalidInputError(f"grid must be at least 5 x 5 x 8 with an even theta count, got {shape}")
+    thetas = -math.pi + 2 * math.pi * np.arange(nt) / nt
+    return Grid(np.linspace(-radius, radius, nx), np.linspace(-radius, radius, ny), thetas, radius)
+
+
+# ---------------------------------------------------------------------------------------------------
+# compiled kernels: neighbourhood scan and priority floods over the flattened (nx, ny, nt) grid
+
+
+@numba.njit(cache=True, parallel=True)
+def _scan_cells(G: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Per cell: is it an exit (x/y edge or next to an infeasible cell), is it a local minimum.
+
+    The 26-neighbourhood min and max are separable (theta, then y, then x); an infinite max means an
+    infeasible neighbour. Cells beyond the x/y edges are no neighbours; theta wraps around.
+    """
+    nx, ny, nt = G.shape
+    lo = np.empty_like(G)
+    hi = np.empty_like(G)
+    for ix in numba.prange(nx):
+        for iy in range(ny):
+            for it in range(nt):
+                a = G[ix, iy, it - 1 if it > 0 else nt - 1]
+                b = G[ix, iy, it]
+                c = G[ix, iy, it + 1 if it < nt - 1 else 0]
+                lo[ix, iy, it] = min(a, b, c)
+                hi[ix, iy, it] = max(a, b, c)
+    lo2 = np.empty_like(G)
+    hi2 = np.empty_like(G)
+    for ix in numba.prange(nx):
+        for iy in range(ny):
+            y0, y1 = max(iy - 1, 0), min(iy + 1, ny - 1)
+            for it in range(nt):
+                lo2[ix, iy, it] = min(lo[ix, y0, it], lo[ix, iy, it], lo[ix, y1, it])
+                hi2[ix, iy, it] = max(hi[ix, y0, it], hi[ix, iy, it], hi[ix, y1, it])
+    exit_ = np.zeros((nx, ny, nt), dtype=np.bool_)
+    minimum = np.zeros((nx, ny, nt), dtype=np.bool_)
+    for ix in numba.prange(nx):
+        x0, x1 = max(ix - 1, 0), min(ix + 1, nx - 1)
+        for iy in range(ny):
+            edge = ix == 0 or iy == 0 or ix == nx - 1 or iy == ny - 1
+            for it in range(nt):
+                v = G[ix, iy, it]
+                if not math.isfinite(v):
+                    continue
+                top = max(hi2[x0, iy, it], hi2[ix, iy, it], hi2[x1, iy, it])
+                is_exit = edge or not math.isfinite(top)
+                exit_[ix, iy, it] = is_exit
+                if not is_exit:
+                    minimum[ix, iy, it] = v <= min(lo2[x0, iy, it], lo2[ix, iy, it], lo2[x1, iy, it])
+    return exit_, minimum
+
+
+@numba.njit(cache=True)
+def _heap_push(keys: NDArray[np.float64], vals: NDArray[np.int64], size: int, key: float, val: int) -> int:
+    i = size
+    while i > 0:
+        parent = (i - 1) >> 1
+        if keys[parent] <= key:
+            break
+        keys[i] = keys[parent]
+        vals[i] = vals[parent]
+        i = parent
+    keys[i] = key
+    vals[i] = val
+    return size + 1
+
+
+@numba.njit(cache=True)
+def _heap_pop(keys: NDArray[np.float64], vals: NDArray[np.int64], size: int) -> int:
+    """Remove the root (read it before calling); returns the new size."""
+    size -= 1
+    key, val = keys[size], vals[size]
+    i = 0
+    while True:
+        child = 2 * i + 1
+        if child >= size:
+            break
+        if child + 1 < size and keys[child + 1] < keys[child]:
+            child += 1
+        if keys[child] >= key:
+            break
+        keys[i] = keys[child]
+        vals[i] = vals[child]
+        i = child
+    keys[i] = key
+    vals[i] = val
+    return size
+
+
+@numba.njit(cache=True, inline="always")
+def _quarter_turn(cell: int, n: int, nt: int) -> int:
+    """Flat index of the image of a cell under (x, y, theta) -> (-y, x, theta + pi/2), nx = ny = n."""
+    sx = n * nt
+    ix = cell // sx
+    rest = cell - ix * sx
+    iy = rest // nt
+    it = rest - iy * nt
+    jt = it + nt // 4
+    if jt >= nt:
+        jt -= nt
+    return (n - 1 - iy) * sx + ix * nt + jt
+
+
+@numba.njit(cache=True)
+def _flood_all(
+    G: NDArray[np.float64],
+    exit_: NDArray[np.bool_],
+    minima: NDArray[np.int64],
+    delta: float,
+    quarter_turn: bool,
+) -> tuple[
+    NDArray[np.int64], NDArray[np.float64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+    NDArray[np.int64],
+]:
+    """Flood every unabsorbed minimum (``minima`` sorted by g) and keep those deeper than delta.
+
+    Returns per kept basin: its minimum's flat cell, sigma*, stop reason, region start and length in
+    the returned flat-cell buffer, and the buffer.
+
+    ``quarter_turn``: the grid maps onto itself under the gripper's quarter turn (nx == ny, nt % 4 ==
+    0), so g(ix, iy, it) = g(n-1-iy, ix, it + nt/4) and the flood of a minimum's image is the image of
+    its flood. Each flood is then mapped three times instead of being repeated, a 4x saving; an image
+    whose minimum the earlier floods already reached is absorbed, as it would be when flooded.
+    """
+    nx, ny, nt = G.shape
+    n = nx * ny * nt
+    g = G.ravel()
+    ex = exit_.ravel()
+    claimed = np.zeros(n, dtype=np.bool_)
+    stamp = np.zeros(n, dtype=np.int32)
+    keys = np.empty(1024, dtype=np.float64)
+    vals = np.empty(1024, dtype=np.int64)
+    region = np.empty(max(1024, n // 4), dtype=np.int64)
+    used = 0
+    kept_cell = np.empty(minima.shape[0], dtype=np.int64)
+    kept_sigma = np.empty(minima.shape[0], dtype=np.float64)
+    kept_reason = np.empty(minima.shape[0], dtype=np.int64)
+    kept_start = np.empty(minima.shape[0], dtype=np.int64)
+    kept_len = np.empty(minima.shape[0], dtype=np.int64)
+    n_kept = 0
+    fid = 0
+    sy = nt
+    sx = ny * nt
+    for m in range(minima.shape[0]):
+        start_cell = minima[m]
+        if claimed[start_cell]:
+            continue
+        fid += 1
+        level = g[start_cell]
+        size = _heap_push(keys, vals, 0, level, start_cell)
+        stamp[start_cell] = fid
+        reason = STOP_ENCLOSED
+        start = used
+        while size > 0:
+            gv, cell = keys[0], vals[0]
+            size = _heap_pop(keys, vals, size)
+            if gv < level - delta:
+                reason = STOP_PASS
+                break
+            if gv > level:
+                level = gv
+            if ex[cell]:
+                reason = STOP_ESCAPE
+                break
+            claimed[cell] = True
+            if used == region.shape[0]:
+                bigger = np.empty(2 * region.shape[0], dtype=np.int64)
+                bigger[:used] = region[:used]
+                region = bigger
+            region[used] = cell
+            used += 1
+            ix = cell // sx
+            rest = cell - ix * sx
+            iy = rest // sy
+            it = rest - iy * sy
+            for a in range(-1, 2):
+                jx = ix + a
+                if jx < 0 or jx >= nx:
+                    continue
+                for b in range(-1, 2):
+                    jy = iy + b
+                    if jy < 0 or jy >= ny:
+                        continue
+                    row = jx * sx + jy * sy
+                    for c in range(-1, 2):
+                        jt = it + c
+                        if jt < 0:
+                            jt += nt
+                        elif jt >= nt:
+                            jt -= nt
+                        nb = row + jt
+                        if stamp[nb] == fid:
+                            continue
+                        stamp[nb] = fid
+                        w = g[nb]
+                        if not math.isfinite(w):
+                            continue
+                        if size == keys.shape[0]:
+                            k2 = np.empty(2 * size, dtype=np.float64)
+                            v2 = np.empty(2 * size, dtype=np.int64)
+                            k2[:size] = keys
+                            v2[:size] = vals
+                            keys, vals = k2, v2
+                        size = _heap_push(keys, vals, size, w, nb)
+        kept = level - g[start_cell] > delta
+        length = used - start
+        if kept:
+            kept_cell[n_kept] = start_cell
+            kept_sigma[n_kept] = level
+            kept_reason[n_kept] = reason
+            kept_start[n_kept] = start
+            kept_len[n_kept] = length
+            n_kept += 1
+        src_start = start
+        image_cell = start_cell
+        for _ in range(3 if quarter_turn else 0):
+            image_cell = _quarter_turn(image_cell, nx, nt)
+            if claimed[image_cell]:
+                break
+            if kept and used + length > region.shape[0]:
+                bigger = np.empty(2 * (used + length), dtype=np.int64)
+                bigger[:used] = region[:used]
+                region = bigger
+            new_start = used
+            for r in range(length):
+                cell = _quarter_turn(region[src_start + r], nx, nt)
+                claimed[cell] = True
+                if kept:
+                    region[used] = cell
+                    used += 1
+                else:
+                    region[src_start + r] = cell  # map in place: the next image maps this one
+            if kept:
+                kept_cell[n_kept] = image_cell
+                kept_sigma[n_kept] = level
+                kept_reason[n_kept] = reason
+                kept_start[n_kept] = new_start
+                kept_len[n_kept] = length
+                n_kept += 1
+                src_start = new_start
+        if not kept:
+            used = start  # a shallow flood's cells stay claimed, its region is not kept
+    return (
+        kept_cell[:n_kept], kept_sigma[:n_kept], kept_reason[:n_kept], kept_start[:n_kept],
+        kept_len[:n_kept], region[:used],
+    )
+
+
+# ---------------------------------------------------------------------------------------------------
+# value objects
+
+
+@dataclass(frozen=True)
+class Basin:
+    """One caging basin: a minimum X0 of g and the region its flood fills up to sigma*."""
+
+    cell: tuple[int, int, int]
+    X0: tuple[float, float, float]
+    g0: float
+    sigma: float
+    stop_reason: str
+    region: NDArray[np.int64] = field(repr=False)
+    volume: float
+
+    @property
+    def depth(self) -> float:
+        return self.sigma - self.g0
+
+
+@dataclass(frozen=True)
+class BasinFamily:
+    """Basins related by the gripper's quarter turn and the object's symmetries: one grasp."""
+
+    members: tuple[Basin, ...]
+    representative: Basin
+
+    @property
+    def volume(self) -> float:
+        return max(b.volume for b in self.members)
+
+
+@dataclass(frozen=True)
+class SectionPiece:
+    """One connected piece of a section: exterior and holes, each (K, 2) [x mm, theta rad]."""
+
+    exterior: FloatArray
+    holes: tuple[FloatArray, ...]
+
+    @property
+    def area(self) -> float:
+        return abs(polygon_area(self.exterior)) - sum(abs(polygon_area(h)) for h in self.holes)
+
+
+@dataclass(frozen=True)
+class Section:
+    """The section of a basin at y = y0 in the (x, theta) plane, theta unwrapped about theta0.
+
+    ``mask`` is the basin's cells in that slice, (nx, nt), columns ordered like ``thetas``.
+    """
+
+    y0: float
+    pieces: tuple[SectionPiece, ...]
+    thetas: FloatArray
+    mask: NDArray[np.bool_] = field(repr=False)
+
+    @property
+    def area(self) -> float:
+        """mm rad."""
+        return sum(p.area for p in self.pieces)
+
+
+@dataclass(frozen=True)
+class CagingResult:
+    """The analytic caging set of a polygon (SPEC §3). ``status`` NO_CAGE is an outcome, with ``reason``.
+
+    Coordinates: ``polygon`` and every X are in the object frame, whose origin is the input polygon's
+    area centroid ``centroid_input``; its axes are the input's.
+    """
+
+    status: CageStatus
+    reason: str
+    polygon: FloatArray
+    centroid_input: FloatArray
+    pin_radius: float
+    grid: Grid
+    tolerance: float
+    landscape: FloatArray = field(repr=False)
+    families: tuple[BasinFamily, ...]
+    primary: Basin | None
+    section: Section | None
+    symmetry: Symmetry
+    timings_ms: dict[str, float]
+
+    @property
+    def scale_mm(self) -> float:
+        """l = sqrt(area), the length of the normalised plane (x / l, theta)."""
+        return math.sqrt(polygon_area(self.polygon))
+
+
+# ---------------------------------------------------------------------------------------------------
+# families
+
+
+def _symmetry_images(X: tuple[float, float, float], sym: Symmetry) -> list[tuple[float, float, float]]:
+    """All configurations with the same g as X by the gripper's quarter turn and the object's symmetry.
+
+    Quarter turn: (x, y, t) -> (-y, x, t + pi/2). Object rotation by phi: (x, y, t - phi). Mirror about
+    the object axis at beta: (x, -y, -t - 2 beta) (reflect the whole scene in the gripper x-axis).
+    """
+    images = []
+    mirrors = [False, True] if sym.mirror_angle is not None else [False]
+    for mirrored in mirrors:
+        x, y, t = X
+        if mirrored:
+            assert sym.mirror_angle is not None
+            x, y, t = x, -y, -t - 2 * sym.mirror_angle
+        for m in range(sym.rotation_order):
+            tm = t - 2 * math.pi * m / sym.rotation_order
+            xq, yq = x, y
+            for q in range(4):
+                images.append((xq, yq, float(_wrap(tm + q * math.pi / 2))))
+                xq, yq = -yq, xq
+    return images
+
+
+def _group_families(basins: list[Basin], grid: Grid, sym: Symmetry, tolerance: float) -> list[BasinFamily]:
+    parent = list(range(len(basins)))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    # two cells of slack: a symmetric image off the grid has its grid minimum up to a cell away
+    tx, ty, tt = 2.01 * grid.dx, 2.01 * grid.dy, 2.01 * grid.dtheta
+    for i, bi in enumerate(basins):
+        for X in _symmetry_images(bi.X0, sym):
+            for j in range(i + 1, len(basins)):
+                bj = basins[j]
+                if (
+                    abs(bj.X0[0] - X[0]) <= tx
+                    and abs(bj.X0[1] - X[1]) <= ty
+                    and abs(float(_wrap(bj.X0[2] - X[2]))) <= tt
+                    and abs(bj.g0 - bi.g0) <= tolerance
+                ):
+                    parent[find(j)] = find(i)
+    groups: dict[int, list[Basin]] = {}
+    for i, b in enumerate(basins):
+        groups.setdefault(find(i), []).append(b)
+    families = []
+    for members in groups.values():
+        members.sort(key=lambda b: (-b.volume, b.g0))
+        # the representative has theta0 in [-pi/4, pi/4); among several, the largest and most central
+        rep = min(
+            members,
+            key=lambda b: (
+                not (-math.pi / 4 <= b.X0[2] < math.pi / 4),
+                -round(b.volume / grid.cell_volume),
+                abs(b.X0[2]),
+                math.hypot(b.X0[0], b.X0[1]),
+            ),
+        )
+        families.append(BasinFamily(tuple(members), rep))
+    families.sort(key=lambda f: (-f.volume, f.representative.g0))
+    return families
+
+
+# ---------------------------------------------------------------------------------------------------
+# sections
+
+
+def basin_section(basin: Basin, grid: Grid, landscape: FloatArray, tolerance: float) -> Section:
+    """Section of ``basin`` at its y0 in (x, theta), outlined where g crosses sigma* between cells."""
+    import contourpy
+
+    nx, ny, nt = grid.shape
+    ix0, iy0, it0 = basin.cell
+    region = basin.region
+    in_slice = region[(region // nt) % ny == iy0]
+    mask = np.zeros((nx, nt), dtype=bool)
+    mask[in_slice // (ny * nt), in_slice % nt] = True
+    # unwrap theta about theta0: column j holds theta0 + (j - nt/2) dtheta
+    order = (it0 + np.arange(nt) - nt // 2) % nt
+    thetas = basin.X0[2] + (np.arange(nt) - nt // 2) * grid.dtheta
+    mask = mask[:, order]
+    g = landscape[:, iy0, :][:, order]
+    sigma = basin.sigma
+    # outside the basin a cell counts as above the spill level, even when g there is lower (it lies
+    # beyond a pass); that puts the outline at the basin's own cells on a pass and interpolated on
+    # sigma* elsewhere
+    outside = np.where(np.isfinite(g) & (g > sigma), g, sigma + tolerance)
+    field_ = np.where(mask, g, outside)
+    generator = contourpy.contour_generator(grid.xs, thetas, field_.T, fill_type="OuterOffset")
+    points, offsets = generator.filled(float(field_.min()) - 1.0, sigma)
+    pieces = []
+    for pts, off in zip(points, offsets, strict=True):
+        rings = [np.asarray(pts[off[i] : off[i + 1]], dtype=np.float64) for i in range(len(off) - 1)]
+        pieces.append(SectionPiece(rings[0], tuple(rings[1:])))
+    pieces.sort(key=lambda p: -p.area)
+    return Section(float(grid.ys[iy0]), tuple(pieces), thetas, mask)
+
+
+# ---------------------------------------------------------------------------------------------------
+# the pipeline
+
+
+def caging_set(
+    points: FloatArray,
+    pin_radius: float = 0.0,
+    grid_shape: tuple[int, int, int] | None = None,
+    *,
+    tolerance_mm: float | None = None,
+    tolerance_floor_mm: float = 0.0,
+    cells_across: int = DEFAULT_CELLS_ACROSS,
+    cell_budget: int = DEFAULT_CELL_BUDGET,
+    symmetry_tolerance: float = 0.01,
+) -> CagingResult:
+    """The analytic caging set of a silhouette (paper Sec. 2.1, SPEC §3).
+
+    Parameters
+    ----------
+    points : (N, 2) array-like, mm
+        The silhouette polygon in any frame and orientation.
+    pin_radius : float, mm
+    grid_shape : (nx, ny, nt) or None
+        None adapts the default 81 x 81 x 180 to thin objects (see ``make_grid``).
+    tolerance_mm : float or None
+        The persistence tolerance delta; None: max(dx + dy, ``tolerance_floor_mm``).
+    symmetry_tolerance : float
+        Relative Hausdorff tolerance (of sqrt(area)) for merging symmetric basins into families.
+    """
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def lap(stage: str, since: float) -> float:
+        now = time.perf_counter()
+        timings[stage] = 1e3 * (now - since)
+        return now
+
+    poly_in = as_polygon(points)
+    if not (math.isfinite(pin_radius) and pin_radius >= 0):
+        raise InvalidInputError(f"pin_radius must be a finite number >= 0 mm, got {pin_radius!r}")
+    centroid = polygon_centroid(poly_in)
+    poly = poly_in - centroid
+    grid = make_grid(poly, pin_radius, grid_shape, cells_across=cells_across, cell_budget=cell_budget)
+    if tolerance_mm is None:
+        tolerance = max(grid.dx + grid.dy, tolerance_floor_mm)
+    elif math.isfinite(tolerance_mm) and tolerance_mm >= 0:
+        tolerance = float(tolerance_mm)
+    else:
+        raise InvalidInputError(f"tolerance_mm must be a finite number >= 0, got {tolerance_mm!r}")
+    t = lap("grid", t_start)
+
+    G = grasp_grid(poly, grid.xs, grid.ys, grid.thetas, pin_radius)
+    t = lap("landscape", t)
+
+    exit_, is_min = _scan_cells(G)
+    flat_minima = np.flatnonzero(is_min.ravel())
+    values = G.ravel()[flat_minima]
+    flat_minima = flat_minima[np.lexsort((flat_minima, values))]
+    t = lap("minima", t)
+
+    nx, ny, nt = grid.shape
+    quarter_turn = nx == ny and nt % 4 == 0
+    cells, sigmas, reasons, starts, lengths, region_buf = _flood_all(
+        G, exit_, flat_minima, tolerance, quarter_turn
+    )
+    basins = []
+    for cell, sigma, reason, start, length in zip(cells, sigmas, reasons, starts, lengths, strict=True):
+        ijk = (int(cell) // (ny * nt), (int(cell) // nt) % ny, int(cell) % nt)
+        basins.append(
+            Basin(
+                cell=ijk,
+                X0=grid.config(ijk),
+                g0=float(G[ijk]),
+                sigma=float(sigma),
+                stop_reason=_STOP_NAMES[int(reason)],
+                region=region_buf[start : start + length],
+                volume=float(length) * grid.cell_volume,
+            )
+        )
+    t = lap("floods", t)
+
+    sym = symmetry(poly, symmetry_tolerance)
+    families = _group_families(basins, grid, sym, tolerance)
+    t = lap("families", t)
+
+    primary: Basin | None = None
+    section: Section | None = None
+    if families:
+        status, reason = CageStatus.CAGED, ""
+        primary = families[0].representative
+        section = basin_section(primary, grid, G, tolerance)
+    else:
+        status = CageStatus.NO_CAGE
+        reason = (
+            f"no basin of g is deeper than the tolerance delta = {tolerance:.3g} mm on the "
+            f"{nx} x {ny} x {nt} grid: squeezing drives the object out (or the grid cannot resolve it)"
+        )
+    lap("section", t)
+    timings["total"] = 1e3 * (time.perf_counter() - t_start)
+    return CagingResult(
+        status=status,
+        reason=reason,
+        polygon=poly,
+        centroid_input=centroid,
+        pin_radius=float(pin_radius),
+        grid=grid,
+        tolerance=tolerance,
+        landscape=G,
+        families=tuple(families),
+        primary=primary,
+        section=section,
+        symmetry=sym,
+        timings_ms=timings,
+    )

@@ -1,0 +1,281 @@
+"""Planar polygons: validation, area, centroid, canonical frame (SPEC §1).
+
+Every polygon here is an (N, 2) float64 array of vertices in mm, counter-clockwise, without a repeated
+closing vertex.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from app.errors import InvalidPolygonError
+
+FloatArray = NDArray[np.float64]
+
+__all__ = [
+    "CanonicalFrame",
+    "Symmetry",
+    "as_polygon",
+    "canonical_frame",
+    "max_radius",
+    "min_width",
+    "polygon_area",
+    "polygon_centroid",
+    "resample_outline",
+    "rotation",
+    "symmetry",
+]
+
+
+def rotation(theta: float) -> FloatArray:
+    """R(theta), the 2x2 counter-clockwise rotation matrix."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+def polygon_area(polygon: FloatArray) -> float:
+    """Signed shoelace area, positive for counter-clockwise vertices (mm^2)."""
+    x, y = polygon[:, 0], polygon[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def polygon_centroid(polygon: FloatArray) -> FloatArray:
+    """Area centroid (mm), the origin of the object frame."""
+    x, y = polygon[:, 0], polygon[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cross = x * yn - xn * y
+    area = 0.5 * cross.sum()
+    return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6.0 * area)
+
+
+def _segments_cross(polygon: FloatArray) -> tuple[int, int] | None:
+    """First pair of non-adjacent edges that touch or cross, else None. O(N^2) but vectorised."""
+    n = len(polygon)
+    a = polygon
+    b = np.roll(polygon, -1, axis=0)
+    d = b - a
+    # orientation of point q relative to edge i: cross(d_i, q - a_i)
+    def orient(i_pts: FloatArray, i_dir: FloatArray, q: FloatArray) -> FloatArray:
+        return i_dir[:, None, 0] * (q[None, :, 1] - i_pts[:, None, 1]) - i_dir[:, None, 1] * (
+            q[None, :, 0] - i_pts[:, None, 0]
+        )
+
+    o1 = orient(a, d, a)  # [i, j]: a_j relative to edge i
+    o2 = orient(a, d, b)  # b_j relative to edge i
+    scale = float(np.abs(polygon).max()) ** 2 + 1e-300
+    eps = 1e-12 * scale
+    straddle_i = (o1 * o2) < -eps * eps  # edge j's endpoints on both sides of edge i's line
+    straddle = straddle_i & straddle_i.T
+    idx = np.arange(n)
+    adjacent = (np.abs(idx[:, None] - idx[None, :]) <= 1) | (np.abs(idx[:, None] - idx[None, :]) == n - 1)
+    hits = np.argwhere(straddle & ~adjacent)
+    if len(hits):
+        i, j = hits[0]
+        return int(i), int(j)
+    # a vertex lying on a non-adjacent edge (touching) is also not a simple polygon
+    on_line = np.abs(o1) <= eps
+    t = ((a[None, :, :] - a[:, None, :]) * d[:, None, :]).sum(axis=2) / (d * d).sum(axis=1)[:, None]
+    touching = on_line & (t > 1e-9) & (t < 1 - 1e-9)
+    adjacent_v = (idx[None, :] == idx[:, None]) | (idx[None, :] == (idx[:, None] + 1) % n)
+    hits = np.argwhere(touching & ~adjacent_v)
+    if len(hits):
+        i, j = hits[0]
+        return int(i), int(j)
+    return None
+
+
+def as_polygon(points: ArrayLike, *, name: str = "polygon") -> FloatArray:
+    """Validate and normalise a simple polygon.
+
+    Parameters
+    ----------
+    points : (N, 2) array-like, mm
+        Vertices in order, either orientation; a repeated closing vertex and consecutive duplicates
+        are dropped.
+
+    Returns
+    -------
+    (M, 2) float64, mm, counter-clockwise, M >= 3.
+
+    Raises
+    ------
+    InvalidPolygonError
+        Fewer than 3 distinct points, non-finite coordinates, zero area or self-intersection.
+    """
+    try:
+        arr = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidPolygonError(f"{name} must be a list of [x, y] pairs of numbers ({exc})") from None
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise InvalidPolygonError(f"{name} must have shape (N, 2), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise InvalidPolygonError(f"{name} has non-finite coordinates (NaN or inf)")
+    keep = np.ones(len(arr), dtype=bool)
+    if len(arr) > 1:
+        keep[1:] = np.any(arr[1:] != arr[:-1], axis=1)
+    arr = arr[keep]
+    if len(arr) > 1 and np.all(arr[0] == arr[-1]):
+        arr = arr[:-1]
+    if len(arr) < 3:
+        raise InvalidPolygonError(f"{name} needs at least 3 distinct points, got {len(arr)}")
+    area = polygon_area(arr)
+    extent = float(np.ptp(arr, axis=0).max())
+    if abs(area) <= 1e-12 * extent * extent or extent == 0.0:
+        raise InvalidPolygonError(f"{name} has zero area")
+    crossing = _segments_cross(arr)
+    if crossing is not None:
+        i, j = crossing
+        raise InvalidPolygonError(f"{name} is self-intersecting (edges {i} and {j} cross or touch)")
+    if area < 0:
+        arr = arr[::-1].copy()
+    return arr
+
+
+def max_radius(polygon: FloatArray, origin: FloatArray) -> float:
+    """Largest vertex distance from ``origin`` (mm): the half-width R of the configuration domain."""
+    return float(np.sqrt(((polygon - origin) ** 2).sum(axis=1)).max())
+
+
+def _convex_hull(polygon: FloatArray) -> FloatArray:
+    """Andrew's monotone chain; counter-clockwise hull vertices."""
+    pts = np.unique(polygon, axis=0)
+    if len(pts) < 3:
+        return pts
+
+    def half(points: FloatArray) -> list[FloatArray]:
+        chain: list[FloatArray] = []
+        for p in points:
+            while len(chain) >= 2:
+                o, a = chain[-2], chain[-1]
+                if (a[0] - o[0]) * (p[1] - o[1]) - (a[1] - o[1]) * (p[0] - o[0]) > 0:
+                    break
+                chain.pop()
+            chain.append(p)
+        return chain
+
+    lower = half(pts)
+    upper = half(pts[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def min_width(polygon: FloatArray) -> float:
+    """Smallest caliper width of the polygon (mm): its thinnest extent over all directions."""
+    hull = _convex_hull(polygon)
+    edges = np.roll(hull, -1, axis=0) - hull
+    lengths = np.hypot(edges[:, 0], edges[:, 1])
+    normals = np.stack([-edges[:, 1], edges[:, 0]], axis=1) / lengths[:, None]
+    proj = hull @ normals.T  # [vertex, edge]
+    return float((proj.max(axis=0) - proj.min(axis=0)).min())
+
+
+@dataclass(frozen=True)
+class CanonicalFrame:
+    """The object frame (origin at the area centroid) and its canonical rotation (SPEC §1).
+
+    ``alpha`` is the angle of the canonical x-axis in the input frame, so that
+    ``p_input = centroid + R(alpha) p_canonical``. ``scale_mm`` is l = sqrt(area).
+    """
+
+    centroid: FloatArray
+    alpha: float
+    area: float
+
+    @property
+    def scale_mm(self) -> float:
+        return math.sqrt(self.area)
+
+
+def canonical_frame(polygon: FloatArray) -> CanonicalFrame:
+    """Centroid, principal axis (second moments, sign by the third moment) and area of a polygon.
+
+    The moments are exact polygon integrals (Green's theorem over the edges), not point averages, so
+    the frame does not depend on how densely the outline is sampled.
+    """
+    area = polygon_area(polygon)
+    c = polygon_centroid(polygon)
+    p = polygon - c
+    x, y = p[:, 0], p[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cr = x * yn - xn * y
+    sxx = (cr * (x * x + x * xn + xn * xn)).sum() / 12.0
+    syy = (cr * (y * y + y * yn + yn * yn)).sum() / 12.0
+    sxy = (cr * (x * yn + 2 * x * y + 2 * xn * yn + xn * y)).sum() / 24.0
+    alpha = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    # third moment along the axis fixes the sign: the heavier tail points to +x
+    u = p @ np.array([math.cos(alpha), math.sin(alpha)])
+    un = np.roll(u, -1)
+    m3 = (cr * (u**3 + u**2 * un + u * un**2 + un**3)).sum() / 20.0
+    if m3 < 0:
+        alpha += math.pi
+    alpha = math.remainder(alpha, 2 * math.pi)
+    return CanonicalFrame(centroid=c, alpha=alpha, area=abs(area))
+
+
+def resample_outline(polygon: FloatArray, n: int) -> FloatArray:
+    """``n`` points evenly spaced by arc length along the closed outline (mm)."""
+    closed = np.vstack([polygon, polygon[:1]])
+    seg = np.hypot(*np.diff(closed, axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    t = np.linspace(0.0, s[-1], n, endpoint=False)
+    return np.stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])], axis=1)
+
+
+@dataclass(frozen=True)
+class Symmetry:
+    """Symmetries of a silhouette about its centroid.
+
+    ``rotation_order`` k: the outline maps onto itself under rotation by 2 pi / k (1: none; a polygonal
+    disc reports the largest k tested). ``mirror_angle``: direction (rad, object frame) of one mirror
+    axis through the centroid, or None; the others follow from the rotations.
+    """
+
+    rotation_order: int
+    mirror_angle: float | None
+
+
+def symmetry(polygon: FloatArray, rel_tol: float = 0.01, max_order: int = 12) -> Symmetry:
+    """Detect rotational and mirror symmetry of a polygon in the object frame (origin at its centroid).
+
+    A transform counts as a symmetry when the symmetric Hausdorff distance between the outline and its
+    image is at most ``rel_tol * sqrt(area)``: photos never give exact symmetry, and the caging
+    families only need "the same grasp up to what the grid resolves".
+    """
+    from scipy.spatial import cKDTree
+
+    tol = rel_tol * math.sqrt(abs(polygon_area(polygon)))
+    dense = resample_outline(polygon, 2048)
+    probe = dense[::4]
+    tree = cKDTree(dense)
+
+    def maps_onto_itself(matrix: FloatArray) -> bool:
+        image = probe @ matrix.T
+        return bool(tree.query(image, distance_upper_bound=tol)[0].max() <= tol)
+
+    order = 1
+    for k in range(max_order, 1, -1):
+        if maps_onto_itself(rotation(2 * math.pi / k)):
+            order = k
+            break
+
+    radius = np.hypot(probe[:, 0], probe[:, 1])
+    phi = np.arctan2(probe[:, 1], probe[:, 0])
+    is_peak = (radius >= np.roll(radius, 1)) & (radius >= np.roll(radius, -1))
+    peaks = np.argsort(-np.where(is_peak, radius, -np.inf))[:12]
+    peaks = peaks[np.isfinite(radius[peaks])]
+    candidates = [canonical_frame(polygon).alpha]
+    candidates.append(candidates[0] + math.pi / 2)
+    for a in range(len(peaks)):
+        for b in range(a, len(peaks)):
+            i, j = peaks[a], peaks[b]
+            if abs(radius[i] - radius[j]) <= tol:
+                mid = 0.5 * (phi[i] + phi[j])
+                candidates += [mid, mid + math.pi / 2]
+    for beta in candidates:
+        c, s = math.cos(2 * beta), math.sin(2 * beta)
+        if maps_onto_itself(np.array([[c, s], [s, -c]])):
+            return Symmetry(order, math.remainder(beta, math.pi))
+    return Symmetry(order, None)
