@@ -227,27 +227,12 @@ def _heap_pop(keys: NDArray[np.float64], vals: NDArray[np.int64], size: int) -> 
     return size
 
 
-@numba.njit(cache=True, inline="always")
-def _quarter_turn(cell: int, n: int, nt: int) -> int:
-    """Flat index of the image of a cell under (x, y, theta) -> (-y, x, theta + pi/2), nx = ny = n."""
-    sx = n * nt
-    ix = cell // sx
-    rest = cell - ix * sx
-    iy = rest // nt
-    it = rest - iy * nt
-    jt = it + nt // 4
-    if jt >= nt:
-        jt -= nt
-    return (n - 1 - iy) * sx + ix * nt + jt
-
-
 @numba.njit(cache=True)
 def _flood_all(
     G: NDArray[np.float64],
     exit_: NDArray[np.bool_],
     minima: NDArray[np.int64],
     delta: float,
-    quarter_turn: bool,
 ) -> tuple[
     NDArray[np.int64], NDArray[np.float64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
     NDArray[np.int64],
@@ -256,11 +241,6 @@ def _flood_all(
 
     Returns per kept basin: its minimum's flat cell, sigma*, stop reason, region start and length in
     the returned flat-cell buffer, and the buffer.
-
-    ``quarter_turn``: the grid maps onto itself under the gripper's quarter turn (nx == ny, nt % 4 ==
-    0), so g(ix, iy, it) = g(n-1-iy, ix, it + nt/4) and the flood of a minimum's image is the image of
-    its flood. Each flood is then mapped three times instead of being repeated, a 4x saving; an image
-    whose minimum the earlier floods already reached is absorbed, as it would be when flooded.
     """
     nx, ny, nt = G.shape
     n = nx * ny * nt
@@ -268,6 +248,8 @@ def _flood_all(
     ex = exit_.ravel()
     claimed = np.zeros(n, dtype=np.bool_)
     stamp = np.zeros(n, dtype=np.int32)
+    beyond = np.zeros(n, dtype=np.int32)
+    parent = np.empty(n, dtype=np.int64)
     keys = np.empty(1024, dtype=np.float64)
     vals = np.empty(1024, dtype=np.int64)
     region = np.empty(max(1024, n // 4), dtype=np.int64)
@@ -291,6 +273,8 @@ def _flood_all(
         stamp[start_cell] = fid
         reason = STOP_ENCLOSED
         start = used
+        raise_pos = start
+        raise_cell = start_cell
         while size > 0:
             gv, cell = keys[0], vals[0]
             size = _heap_pop(keys, vals, size)
@@ -299,6 +283,8 @@ def _flood_all(
                 break
             if gv > level:
                 level = gv
+                raise_pos = used
+                raise_cell = cell
             if ex[cell]:
                 reason = STOP_ESCAPE
                 break
@@ -335,6 +321,7 @@ def _flood_all(
                         w = g[nb]
                         if not math.isfinite(w):
                             continue
+                        parent[nb] = cell
                         if size == keys.shape[0]:
                             k2 = np.empty(2 * size, dtype=np.float64)
                             v2 = np.empty(2 * size, dtype=np.int64)
@@ -342,43 +329,29 @@ def _flood_all(
                             v2[:size] = vals
                             keys, vals = k2, v2
                         size = _heap_push(keys, vals, size, w, nb)
-        kept = level - g[start_cell] > delta
-        length = used - start
-        if kept:
+        if reason == STOP_PASS:
+            # The cells popped after the last rise of the water, downstream of the cell that raised it,
+            # are the far side of the pass the flood stopped at: they lie in the deeper basin (within
+            # delta of the pass, which is why they were popped). Drop them, so that the section does
+            # not depend on which side of two equal passes the heap happened to descend first.
+            beyond[raise_cell] = fid
+            keep = raise_pos + 1
+            for pos in range(raise_pos + 1, used):
+                cell = region[pos]
+                if beyond[parent[cell]] == fid:
+                    beyond[cell] = fid
+                else:
+                    region[keep] = cell
+                    keep += 1
+            used = keep
+        if level - g[start_cell] > delta:
             kept_cell[n_kept] = start_cell
             kept_sigma[n_kept] = level
             kept_reason[n_kept] = reason
             kept_start[n_kept] = start
-            kept_len[n_kept] = length
+            kept_len[n_kept] = used - start
             n_kept += 1
-        src_start = start
-        image_cell = start_cell
-        for _ in range(3 if quarter_turn else 0):
-            image_cell = _quarter_turn(image_cell, nx, nt)
-            if claimed[image_cell]:
-                break
-            if kept and used + length > region.shape[0]:
-                bigger = np.empty(2 * (used + length), dtype=np.int64)
-                bigger[:used] = region[:used]
-                region = bigger
-            new_start = used
-            for r in range(length):
-                cell = _quarter_turn(region[src_start + r], nx, nt)
-                claimed[cell] = True
-                if kept:
-                    region[used] = cell
-                    used += 1
-                else:
-                    region[src_start + r] = cell  # map in place: the next image maps this one
-            if kept:
-                kept_cell[n_kept] = image_cell
-                kept_sigma[n_kept] = level
-                kept_reason[n_kept] = reason
-                kept_start[n_kept] = new_start
-                kept_len[n_kept] = length
-                n_kept += 1
-                src_start = new_start
-        if not kept:
+        else:
             used = start  # a shallow flood's cells stay claimed, its region is not kept
     return (
         kept_cell[:n_kept], kept_sigma[:n_kept], kept_reason[:n_kept], kept_start[:n_kept],
@@ -513,18 +486,16 @@ def _group_families(basins: list[Basin], grid: Grid, sym: Symmetry, tolerance: f
         return i
 
     # two cells of slack: a symmetric image off the grid has its grid minimum up to a cell away
-    tx, ty, tt = 2.01 * grid.dx, 2.01 * grid.dy, 2.01 * grid.dtheta
+    slack = 2.01 * np.array([grid.dx, grid.dy, grid.dtheta])
+    X0s = np.array([b.X0 for b in basins]).reshape(-1, 3)
+    g0s = np.array([b.g0 for b in basins])
     for i, bi in enumerate(basins):
-        for X in _symmetry_images(bi.X0, sym):
-            for j in range(i + 1, len(basins)):
-                bj = basins[j]
-                if (
-                    abs(bj.X0[0] - X[0]) <= tx
-                    and abs(bj.X0[1] - X[1]) <= ty
-                    and abs(float(_wrap(bj.X0[2] - X[2]))) <= tt
-                    and abs(bj.g0 - bi.g0) <= tolerance
-                ):
-                    parent[find(j)] = find(i)
+        images = np.array(_symmetry_images(bi.X0, sym))  # (K, 3)
+        diff = np.abs(X0s[None, :, :] - images[:, None, :])  # (K, B, 3)
+        diff[..., 2] = np.abs(_wrap(diff[..., 2]))
+        close = (diff <= slack).all(axis=2).any(axis=0) & (np.abs(g0s - bi.g0) <= tolerance)
+        for j in np.flatnonzero(close):
+            parent[find(int(j))] = find(i)
     groups: dict[int, list[Basin]] = {}
     for i, b in enumerate(basins):
         groups.setdefault(find(i), []).append(b)
@@ -637,15 +608,13 @@ def caging_set(
 
     exit_, is_min = _scan_cells(G)
     flat_minima = np.flatnonzero(is_min.ravel())
-    values = G.ravel()[flat_minima]
+    # symmetric configurations have equal g up to rounding noise: order ties by cell, not by the noise
+    values = np.round(G.ravel()[flat_minima], 9)
     flat_minima = flat_minima[np.lexsort((flat_minima, values))]
     t = lap("minima", t)
 
+    cells, sigmas, reasons, starts, lengths, region_buf = _flood_all(G, exit_, flat_minima, tolerance)
     nx, ny, nt = grid.shape
-    quarter_turn = nx == ny and nt % 4 == 0
-    cells, sigmas, reasons, starts, lengths, region_buf = _flood_all(
-        G, exit_, flat_minima, tolerance, quarter_turn
-    )
     basins = []
     for cell, sigma, reason, start, length in zip(cells, sigmas, reasons, starts, lengths, strict=True):
         ijk = (int(cell) // (ny * nt), (int(cell) // nt) % ny, int(cell) % nt)

@@ -122,14 +122,17 @@ def as_polygon(points: ArrayLike, *, name: str = "polygon") -> FloatArray:
         arr = arr[:-1]
     if len(arr) < 3:
         raise InvalidPolygonError(f"{name} needs at least 3 distinct points, got {len(arr)}")
-    area = polygon_area(arr)
     extent = float(np.ptp(arr, axis=0).max())
-    if abs(area) <= 1e-12 * extent * extent or extent == 0.0:
+    thinness = np.linalg.svd(arr - arr.mean(axis=0), compute_uv=False)[-1]
+    if extent == 0.0 or thinness <= 1e-12 * extent:  # all points on one line
         raise InvalidPolygonError(f"{name} has zero area")
     crossing = _segments_cross(arr)
     if crossing is not None:
         i, j = crossing
         raise InvalidPolygonError(f"{name} is self-intersecting (edges {i} and {j} cross or touch)")
+    area = polygon_area(arr)
+    if abs(area) <= 1e-12 * extent * extent:
+        raise InvalidPolygonError(f"{name} has zero area")
     if area < 0:
         arr = arr[::-1].copy()
     return arr

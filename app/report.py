@@ -1,0 +1,167 @@
+"""The result document (SPEC §7): plain JSON-ready dicts built from the core's value objects.
+
+The CLI prints it and the service will return it, so both speak one format.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from app.core.caging import Basin, BasinFamily, CagingResult, Section
+from app.core.geometry import FloatArray
+from app.core.pins import PinConfiguration
+
+__all__ = ["caging_document", "caging_set_document", "summary_lines"]
+
+Json = dict[str, Any]
+
+
+def _r(v: float, nd: int = 6) -> float | None:
+    """Round for JSON; non-finite values become null (JSON has no inf)."""
+    return round(float(v), nd) if math.isfinite(v) else None
+
+
+def _ring(ring: FloatArray) -> list[list[float | None]]:
+    return [[_r(x), _r(t)] for x, t in ring]
+
+
+def _config(X: tuple[float, float, float]) -> Json:
+    return {"x_mm": _r(X[0]), "y_mm": _r(X[1]), "theta_rad": _r(X[2])}
+
+
+def _section(section: Section) -> Json:
+    return {
+        "y_mm": _r(section.y0),
+        "area": _r(section.area),
+        "pieces": [
+            {"exterior": _ring(p.exterior), "holes": [_ring(h) for h in p.holes], "area": _r(p.area)}
+            for p in section.pieces
+        ],
+    }
+
+
+def _basin(b: Basin) -> Json:
+    return {
+        "stable_config": _config(b.X0),
+        "g0": _r(b.g0),
+        "sigma_star": _r(b.sigma),
+        "spill_depth": _r(b.depth),
+        "stop_reason": b.stop_reason,
+        "volume": _r(b.volume),
+    }
+
+
+def _family(f: BasinFamily) -> Json:
+    doc = _basin(f.representative)
+    doc["members"] = [_config(b.X0) for b in f.members]
+    return doc
+
+
+def _pins(pc: PinConfiguration, centroid_input: FloatArray) -> Json:
+    ox, oy, yaw = pc.T_object_gripper
+
+    def pins(p: FloatArray) -> list[list[float | None]]:
+        return [[_r(x), _r(y)] for x, y in p]
+
+    return {
+        "kind": pc.kind,
+        "config": _config(pc.X),
+        "g": _r(pc.g),
+        "margins": {
+            "x_mm": _r(pc.margins.x),
+            "theta_rad": _r(pc.margins.theta),
+            "x_minus_mm": _r(pc.margins.x_minus),
+            "x_plus_mm": _r(pc.margins.x_plus),
+            "theta_minus_rad": _r(pc.margins.theta_minus),
+            "theta_plus_rad": _r(pc.margins.theta_plus),
+        },
+        "contact_opening_mm": {"x_pair": _r(pc.contact_opening_mm[0]), "y_pair": _r(pc.contact_opening_mm[1])},
+        "start_opening_mm": {"x_pair": _r(pc.start_opening_mm[0]), "y_pair": _r(pc.start_opening_mm[1])},
+        "fits_stroke": pc.fits_stroke,
+        "pins_gripper_mm": {
+            "contact": pins(pc.pins_contact_gripper_mm),
+            "start": pins(pc.pins_start_gripper_mm),
+        },
+        "pins_input_mm": {
+            "contact": pins(pc.pins_in_object_frame(pc.pins_contact_gripper_mm) + centroid_input),
+            "start": pins(pc.pins_in_object_frame(pc.pins_start_gripper_mm) + centroid_input),
+        },
+        "gripper_pose_input": {"x_mm": _r(ox + centroid_input[0]), "y_mm": _r(oy + centroid_input[1]),
+                               "yaw_rad": _r(yaw)},
+    }
+
+
+def caging_set_document(result: CagingResult) -> Json:
+    """SPEC §7's caging-set object for the primary basin (or the no_cage outcome)."""
+    if result.primary is None or result.section is None:
+        return {"status": result.status.value, "reason": result.reason, "polygon": [], "area": 0.0,
+                "volume": 0.0, "stable_config": None, "spill_depth": None}
+    pieces = [_ring(p.exterior) for p in result.section.pieces]
+    doc = {
+        "status": result.status.value,
+        "reason": result.reason,
+        "polygon": pieces[0] if len(pieces) == 1 and not result.section.pieces[0].holes else pieces,
+        "area": _r(result.section.area),
+        **_basin(result.primary),
+        "section": _section(result.section),
+        "family_size": len(result.families[0].members),
+    }
+    return doc
+
+
+def caging_document(result: CagingResult, pins: list[PinConfiguration]) -> Json:
+    """The document `cagenet cage --json` prints: SPEC §7's fields that an analytic run computes."""
+    g = result.grid
+    nx, ny, nt = g.shape
+    return {
+        "object": {
+            "polygon_mm": _ring(result.polygon + result.centroid_input),
+            "centroid_mm": [_r(c) for c in result.centroid_input],
+            "area_mm2": _r(result.scale_mm**2),
+            "symmetry": {
+                "rotation_order": result.symmetry.rotation_order,
+                "mirror_angle_rad": None if result.symmetry.mirror_angle is None
+                else _r(result.symmetry.mirror_angle),
+            },
+        },
+        "pin_radius_mm": result.pin_radius,
+        "caging_set": {"analytic": caging_set_document(result)},
+        "basins": [_family(f) for f in result.families],
+        "pin_configurations": [_pins(pc, result.centroid_input) for pc in pins],
+        "grid": {
+            "nx": nx, "ny": ny, "nt": nt, "R_mm": _r(g.radius), "dx_mm": _r(g.dx), "dy_mm": _r(g.dy),
+            "dtheta_rad": _r(g.dtheta), "tolerance_mm": _r(result.tolerance),
+        },
+        "timings_ms": {k: round(v, 3) for k, v in result.timings_ms.items()},
+        "frames": "X = (x, y, theta): object pose in the gripper frame, p_gripper = R(theta) p + (x, y); "
+        "object frame = input axes, origin at the area centroid (object.centroid_mm)",
+    }
+
+
+def summary_lines(doc: Json) -> list[str]:
+    """A few human-readable lines for the terminal."""
+    cs = doc["caging_set"]["analytic"]
+    grid = doc["grid"]
+    lines = [f"grid {grid['nx']} x {grid['ny']} x {grid['nt']}, tolerance {grid['tolerance_mm']:.3f} mm, "
+             f"{len(doc['basins'])} basin families"]
+    if cs["status"] != "caged":
+        lines.append(f"no cage: {cs['reason']}")
+    else:
+        sc = cs["stable_config"]
+        lines.append(
+            f"caged: X0 = ({sc['x_mm']:.2f} mm, {sc['y_mm']:.2f} mm, {math.degrees(sc['theta_rad']):.1f} deg), "
+            f"g0 = {cs['g0']:.2f} mm, spill {cs['sigma_star']:.2f} mm ({cs['stop_reason']}), "
+            f"depth {cs['spill_depth']:.2f} mm"
+        )
+        lines.append(f"section area {cs['area']:.3f} mm rad, basin volume {cs['volume']:.2f} mm^2 rad")
+        for pc in doc["pin_configurations"]:
+            c, m = pc["config"], pc["margins"]
+            lines.append(
+                f"{pc['kind']:>8}: x {c['x_mm']:.2f} mm, theta {math.degrees(c['theta_rad']):.1f} deg, "
+                f"margins +-{m['x_mm']:.2f} mm / +-{math.degrees(m['theta_rad']):.1f} deg, start opening "
+                f"{pc['start_opening_mm']['x_pair']:.1f} x {pc['start_opening_mm']['y_pair']:.1f} mm"
+                + ("" if pc["fits_stroke"] else " (exceeds the stroke)")
+            )
+    lines.append(f"time {doc['timings_ms']['total']:.1f} ms")
+    return lines
