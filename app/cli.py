@@ -102,16 +102,40 @@ def build_parser() -> argparse.ArgumentParser:
     cage = sub.add_parser("cage", help="caging set and pin configurations of a polygon (mm)")
     cage.add_argument("shape", help='SHAPE.json: {"points": [[x_mm, y_mm], ...]}')
     cage.add_argument("--pin-radius", type=_non_negative, default=0.0, metavar="MM")
-    cage.add_argument("--grid", type=_positive_int, nargs=3, metavar=("NX", "NY", "NT"),
-                      help="configuration grid (default: 81 81 180, refined in x/y for thin objects)")
-    cage.add_argument("--tolerance", type=_non_negative, default=None, metavar="MM",
-                      help="persistence tolerance delta (default: dx + dy of the grid)")
-    cage.add_argument("--method", choices=["analytic"], default="analytic",
-                      help="analytic: exact caging set from the polygon")
-    cage.add_argument("--clearance", type=_non_negative, default=2.0, metavar="MM",
-                      help="gap between pins and object at the start opening")
-    cage.add_argument("--stroke", type=_non_negative, default=150.0, metavar="MM",
-                      help="the gripper's largest pin-centre separation")
+    cage.add_argument(
+        "--grid",
+        type=_positive_int,
+        nargs=3,
+        metavar=("NX", "NY", "NT"),
+        help="configuration grid (default: 81 81 180, refined in x/y for thin objects)",
+    )
+    cage.add_argument(
+        "--tolerance",
+        type=_non_negative,
+        default=None,
+        metavar="MM",
+        help="persistence tolerance delta (default: dx + dy of the grid)",
+    )
+    cage.add_argument(
+        "--method",
+        choices=["analytic"],
+        default="analytic",
+        help="analytic: exact caging set from the polygon",
+    )
+    cage.add_argument(
+        "--clearance",
+        type=_non_negative,
+        default=2.0,
+        metavar="MM",
+        help="gap between pins and object at the start opening",
+    )
+    cage.add_argument(
+        "--stroke",
+        type=_non_negative,
+        default=150.0,
+        metavar="MM",
+        help="the gripper's largest pin-centre separation",
+    )
     cage.add_argument("--json", action="store_true", help="print the result document as one JSON object")
     cage.add_argument("--plot", metavar="OUT.png", help="write the caging-set picture")
     cage.set_defaults(run=_cmd_cage)

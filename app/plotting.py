@@ -10,25 +10,23 @@ import os
 import tempfile
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Polygon
 
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Circle, Polygon  # noqa: E402
-
-from app.core.caging import CagingResult  # noqa: E402
-from app.core.geometry import rotation  # noqa: E402
-from app.core.pins import PinConfiguration  # noqa: E402
+from app.core.caging import CagingResult
+from app.core.geometry import rotation
+from app.core.pins import PinConfiguration
 
 __all__ = ["render_caging_png", "save_caging_plot"]
 
 _PIN_COLOURS = ("#d62728", "#2ca02c", "#d62728", "#2ca02c")  # x-pair red, y-pair green
 
 
-def _figure(result: CagingResult, pins: list[PinConfiguration], title: str) -> plt.Figure:
-    fig, (ax_g, ax_o) = plt.subplots(1, 2, figsize=(12, 5.2), gridspec_kw={"width_ratios": [1.35, 1]})
+def _figure(result: CagingResult, pins: list[PinConfiguration], title: str) -> Figure:
+    # the object-oriented API, not pyplot: no global figure state, safe to call from server threads
+    fig = Figure(figsize=(12, 5.2), layout="tight")
+    ax_g, ax_o = fig.subplots(1, 2, width_ratios=[1.35, 1])
     grid = result.grid
     basin, section = result.primary, result.section
     if basin is not None and section is not None:
@@ -45,7 +43,11 @@ def _figure(result: CagingResult, pins: list[PinConfiguration], title: str) -> p
     finite = np.isfinite(g_slice)
     vmax = float(np.percentile(g_slice[finite], 95)) if finite.any() else 1.0
     mesh = ax_g.pcolormesh(
-        grid.xs, np.degrees(thetas), np.ma.masked_invalid(g_slice).T, shading="nearest", cmap="viridis",
+        grid.xs,
+        np.degrees(thetas),
+        np.ma.masked_invalid(g_slice).T,
+        shading="nearest",
+        cmap="viridis",
         vmax=vmax,
     )
     ax_g.set_facecolor("#bbbbbb")  # infeasible: the object escapes
@@ -53,18 +55,39 @@ def _figure(result: CagingResult, pins: list[PinConfiguration], title: str) -> p
     if basin is not None and section is not None:
         for k, piece in enumerate(section.pieces):
             for r, ring in enumerate((piece.exterior, *piece.holes)):
-                ax_g.plot(ring[:, 0], np.degrees(ring[:, 1]), color="white", lw=2,
-                          label="caging set" if k == 0 and r == 0 else None)
-        ax_g.plot(basin.X0[0], math.degrees(basin.X0[2]), marker="*", color="#ff7f0e", ms=16, mec="k",
-                  ls="none", label="stable grasp X0")
+                ax_g.plot(
+                    ring[:, 0],
+                    np.degrees(ring[:, 1]),
+                    color="white",
+                    lw=2,
+                    label="caging set" if k == 0 and r == 0 else None,
+                )
+        ax_g.plot(
+            basin.X0[0],
+            math.degrees(basin.X0[2]),
+            marker="*",
+            color="#ff7f0e",
+            ms=16,
+            mec="k",
+            ls="none",
+            label="stable grasp X0",
+        )
         for pc in pins:
             if pc.kind != "tolerant":
                 continue
             x, _, t = pc.X
             m = pc.margins
-            ax_g.errorbar(x, math.degrees(t), xerr=[[m.x_minus], [m.x_plus]],
-                          yerr=[[math.degrees(m.theta_minus)], [math.degrees(m.theta_plus)]],
-                          fmt="o", color="#e377c2", mec="k", capsize=4, label="most tolerant start")
+            ax_g.errorbar(
+                x,
+                math.degrees(t),
+                xerr=[[m.x_minus], [m.x_plus]],
+                yerr=[[math.degrees(m.theta_minus)], [math.degrees(m.theta_plus)]],
+                fmt="o",
+                color="#e377c2",
+                mec="k",
+                capsize=4,
+                label="most tolerant start",
+            )
         ax_g.legend(loc="upper right", fontsize=8, framealpha=0.8)
     ax_g.set_xlabel("x (mm)")
     ax_g.set_ylabel("theta (deg)")
@@ -97,13 +120,14 @@ def _figure(result: CagingResult, pins: list[PinConfiguration], title: str) -> p
     ax_o.set_title("object at X0; pins at contact (filled) and start (dotted)")
     ax_o.grid(alpha=0.3)
     fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
     return fig
 
 
 def _title(result: CagingResult) -> str:
     if result.primary is None:
-        return f"no cage: {result.reason}"
+        nx, ny, nt = result.grid.shape
+        tol = result.tolerance
+        return f"no cage: no basin deeper than the tolerance {tol:.2f} mm ({nx} x {ny} x {nt} grid)"
     b = result.primary
     return (
         f"g0 = {b.g0:.2f} mm, spill {b.sigma:.2f} mm ({b.stop_reason}), depth {b.depth:.2f} mm, "
@@ -118,7 +142,6 @@ def render_caging_png(result: CagingResult, pins: list[PinConfiguration], dpi: i
     fig = _figure(result, pins, _title(result))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
     return buf.getvalue()
 
 

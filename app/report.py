@@ -76,7 +76,10 @@ def _pins(pc: PinConfiguration, centroid_input: FloatArray) -> Json:
             "theta_minus_rad": _r(pc.margins.theta_minus),
             "theta_plus_rad": _r(pc.margins.theta_plus),
         },
-        "contact_opening_mm": {"x_pair": _r(pc.contact_opening_mm[0]), "y_pair": _r(pc.contact_opening_mm[1])},
+        "contact_opening_mm": {
+            "x_pair": _r(pc.contact_opening_mm[0]),
+            "y_pair": _r(pc.contact_opening_mm[1]),
+        },
         "start_opening_mm": {"x_pair": _r(pc.start_opening_mm[0]), "y_pair": _r(pc.start_opening_mm[1])},
         "fits_stroke": pc.fits_stroke,
         "pins_gripper_mm": {
@@ -87,16 +90,26 @@ def _pins(pc: PinConfiguration, centroid_input: FloatArray) -> Json:
             "contact": pins(pc.pins_in_object_frame(pc.pins_contact_gripper_mm) + centroid_input),
             "start": pins(pc.pins_in_object_frame(pc.pins_start_gripper_mm) + centroid_input),
         },
-        "gripper_pose_input": {"x_mm": _r(ox + centroid_input[0]), "y_mm": _r(oy + centroid_input[1]),
-                               "yaw_rad": _r(yaw)},
+        "gripper_pose_input": {
+            "x_mm": _r(ox + centroid_input[0]),
+            "y_mm": _r(oy + centroid_input[1]),
+            "yaw_rad": _r(yaw),
+        },
     }
 
 
 def caging_set_document(result: CagingResult) -> Json:
     """SPEC §7's caging-set object for the primary basin (or the no_cage outcome)."""
     if result.primary is None or result.section is None:
-        return {"status": result.status.value, "reason": result.reason, "polygon": [], "area": 0.0,
-                "volume": 0.0, "stable_config": None, "spill_depth": None}
+        return {
+            "status": result.status.value,
+            "reason": result.reason,
+            "polygon": [],
+            "area": 0.0,
+            "volume": 0.0,
+            "stable_config": None,
+            "spill_depth": None,
+        }
     pieces = [_ring(p.exterior) for p in result.section.pieces]
     doc = {
         "status": result.status.value,
@@ -121,7 +134,8 @@ def caging_document(result: CagingResult, pins: list[PinConfiguration]) -> Json:
             "area_mm2": _r(result.scale_mm**2),
             "symmetry": {
                 "rotation_order": result.symmetry.rotation_order,
-                "mirror_angle_rad": None if result.symmetry.mirror_angle is None
+                "mirror_angle_rad": None
+                if result.symmetry.mirror_angle is None
                 else _r(result.symmetry.mirror_angle),
             },
         },
@@ -130,8 +144,14 @@ def caging_document(result: CagingResult, pins: list[PinConfiguration]) -> Json:
         "basins": [_family(f) for f in result.families],
         "pin_configurations": [_pins(pc, result.centroid_input) for pc in pins],
         "grid": {
-            "nx": nx, "ny": ny, "nt": nt, "R_mm": _r(g.radius), "dx_mm": _r(g.dx), "dy_mm": _r(g.dy),
-            "dtheta_rad": _r(g.dtheta), "tolerance_mm": _r(result.tolerance),
+            "nx": nx,
+            "ny": ny,
+            "nt": nt,
+            "R_mm": _r(g.radius),
+            "dx_mm": _r(g.dx),
+            "dy_mm": _r(g.dy),
+            "dtheta_rad": _r(g.dtheta),
+            "tolerance_mm": _r(result.tolerance),
         },
         "timings_ms": {k: round(v, 3) for k, v in result.timings_ms.items()},
         "frames": "X = (x, y, theta): object pose in the gripper frame, p_gripper = R(theta) p + (x, y); "
@@ -143,14 +163,17 @@ def summary_lines(doc: Json) -> list[str]:
     """A few human-readable lines for the terminal."""
     cs = doc["caging_set"]["analytic"]
     grid = doc["grid"]
-    lines = [f"grid {grid['nx']} x {grid['ny']} x {grid['nt']}, tolerance {grid['tolerance_mm']:.3f} mm, "
-             f"{len(doc['basins'])} basin families"]
+    lines = [
+        f"grid {grid['nx']} x {grid['ny']} x {grid['nt']}, tolerance {grid['tolerance_mm']:.3f} mm, "
+        f"{len(doc['basins'])} basin families"
+    ]
     if cs["status"] != "caged":
         lines.append(f"no cage: {cs['reason']}")
     else:
         sc = cs["stable_config"]
         lines.append(
-            f"caged: X0 = ({sc['x_mm']:.2f} mm, {sc['y_mm']:.2f} mm, {math.degrees(sc['theta_rad']):.1f} deg), "
+            f"caged: X0 = ({sc['x_mm']:.2f} mm, {sc['y_mm']:.2f} mm, "
+            f"{math.degrees(sc['theta_rad']):.1f} deg), "
             f"g0 = {cs['g0']:.2f} mm, spill {cs['sigma_star']:.2f} mm ({cs['stop_reason']}), "
             f"depth {cs['spill_depth']:.2f} mm"
         )

@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Callable
 from pathlib import Path
-from typing import cast
 
 import numpy as np
 
@@ -35,8 +33,7 @@ def shapes_mm() -> dict[str, FloatArray]:
     out: dict[str, FloatArray] = {}
     for path in sorted(REFERENCE_SHAPES.glob("*.json")):
         out[path.stem] = np.asarray(json.loads(path.read_text())["points"], dtype=np.float64)
-    # GOLDEN is unannotated, so mypy sees its values as untyped functions
-    for name, make in cast("dict[str, Callable[[], FloatArray]]", GOLDEN).items():
+    for name, make in GOLDEN.items():
         out[f"{name} (tests)"] = make()
     return out
 

@@ -24,12 +24,12 @@ def reference_result(name: str) -> dict:  # type: ignore[type-arg]
 
 
 @cache
-def cached_caging(name: str, grid: tuple[int, int, int] = (81, 81, 180), pin_radius: float = 0.0) -> CagingResult:
+def cached_caging(
+    name: str, grid: tuple[int, int, int] = (81, 81, 180), pin_radius: float = 0.0
+) -> CagingResult:
     """Caging set of a reference shape (by name) or a tests.shapes.GOLDEN shape ("golden:<name>")."""
     from tests import shapes
 
-    if name.startswith("golden:"):
-        points = shapes.GOLDEN[name.split(":", 1)[1]]()
-    else:
-        points = reference_points(name)
+    golden = name.startswith("golden:")
+    points = shapes.GOLDEN[name.split(":", 1)[1]]() if golden else reference_points(name)
     return caging_set(points, pin_radius=pin_radius, grid_shape=grid)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,13 +57,20 @@ def star(points: int = 5, outer: float = 30.0, inner: float = 12.0) -> FloatArra
 def knife(length: float = 200.0, blade: float = 20.0, handle: float = 24.0) -> FloatArray:
     """A long thin blade with a slightly thicker handle: no robust cage (SPEC §3)."""
     return np.array(
-        [[0, -handle / 2], [70, -handle / 2], [75, -blade / 2], [length, 0], [75, blade / 2],
-         [70, handle / 2], [0, handle / 2]],
+        [
+            [0, -handle / 2],
+            [70, -handle / 2],
+            [75, -blade / 2],
+            [length, 0],
+            [75, blade / 2],
+            [70, handle / 2],
+            [0, handle / 2],
+        ],
         dtype=float,
     )
 
 
-GOLDEN = {
+GOLDEN: dict[str, Callable[[], FloatArray]] = {
     "square": square,
     "rectangle": rectangle,
     "triangle": triangle,

@@ -1,1 +1,4 @@
-"""The pure numeric core: numpy, scipy and small compiled kernels. No HTTP, no pydantic, no viser, no files."""
+"""The pure numeric core: numpy, scipy and small compiled kernels.
+
+No HTTP, no pydantic, no viser, no files.
+"""

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 # scipy ships no type information and pyproject.toml has no override for it yet
-from scipy import ndimage  # type: ignore[import-untyped]
+from scipy import ndimage
 
 from app.core.caging import Basin, CagingResult
 from app.core.geometry import FloatArray

@@ -19,10 +19,11 @@ import math
 import time
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import cast
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from app.core.geometry import (
     FloatArray,
@@ -65,8 +66,10 @@ class CageStatus(Enum):
 
 def _wrap(angle: float | FloatArray) -> float | FloatArray:
     """Angle to [-pi, pi)."""
-    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi if isinstance(angle, np.ndarray) else (
-        (angle + math.pi) % (2 * math.pi) - math.pi
+    return (
+        (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
+        if isinstance(angle, np.ndarray)
+        else ((angle + math.pi) % (2 * math.pi) - math.pi)
     )
 
 
@@ -108,7 +111,7 @@ class Grid:
         x, y, t = X
         ix = int(np.clip(round((x - self.xs[0]) / self.dx), 0, len(self.xs) - 1))
         iy = int(np.clip(round((y - self.ys[0]) / self.dy), 0, len(self.ys) - 1))
-        it = int(round((t + math.pi) / self.dtheta)) % len(self.thetas)
+        it = round((t + math.pi) / self.dtheta) % len(self.thetas)
         return ix, iy, it
 
 
@@ -192,10 +195,11 @@ def _scan_cells(G: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.b
 
 @numba.njit(cache=True)
 def _heap_push(keys: NDArray[np.float64], vals: NDArray[np.int64], size: int, key: float, val: int) -> int:
+    """Min-heap on (g, cell): equal g pop in cell order, so regions do not depend on the heap layout."""
     i = size
     while i > 0:
         parent = (i - 1) >> 1
-        if keys[parent] <= key:
+        if keys[parent] < key or (keys[parent] == key and vals[parent] < val):
             break
         keys[i] = keys[parent]
         vals[i] = vals[parent]
@@ -215,9 +219,12 @@ def _heap_pop(keys: NDArray[np.float64], vals: NDArray[np.int64], size: int) -> 
         child = 2 * i + 1
         if child >= size:
             break
-        if child + 1 < size and keys[child + 1] < keys[child]:
-            child += 1
-        if keys[child] >= key:
+        right = child + 1
+        if right < size and (
+            keys[right] < keys[child] or (keys[right] == keys[child] and vals[right] < vals[child])
+        ):
+            child = right
+        if keys[child] > key or (keys[child] == key and vals[child] > val):
             break
         keys[i] = keys[child]
         vals[i] = vals[child]
@@ -234,7 +241,11 @@ def _flood_all(
     minima: NDArray[np.int64],
     delta: float,
 ) -> tuple[
-    NDArray[np.int64], NDArray[np.float64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+    NDArray[np.int64],
+    NDArray[np.float64],
+    NDArray[np.int64],
+    NDArray[np.int64],
+    NDArray[np.int64],
     NDArray[np.int64],
 ]:
     """Flood every unabsorbed minimum (``minima`` sorted by g) and keep those deeper than delta.
@@ -354,8 +365,12 @@ def _flood_all(
         else:
             used = start  # a shallow flood's cells stay claimed, its region is not kept
     return (
-        kept_cell[:n_kept], kept_sigma[:n_kept], kept_reason[:n_kept], kept_start[:n_kept],
-        kept_len[:n_kept], region[:used],
+        kept_cell[:n_kept],
+        kept_sigma[:n_kept],
+        kept_reason[:n_kept],
+        kept_start[:n_kept],
+        kept_len[:n_kept],
+        region[:used],
     )
 
 
@@ -526,14 +541,14 @@ def basin_section(basin: Basin, grid: Grid, landscape: FloatArray, tolerance: fl
     import contourpy
 
     nx, ny, nt = grid.shape
-    ix0, iy0, it0 = basin.cell
+    _, iy0, it0 = basin.cell
     region = basin.region
     in_slice = region[(region // nt) % ny == iy0]
     mask = np.zeros((nx, nt), dtype=bool)
     mask[in_slice // (ny * nt), in_slice % nt] = True
     # unwrap theta about theta0: column j holds theta0 + (j - nt/2) dtheta
     order = (it0 + np.arange(nt) - nt // 2) % nt
-    thetas = basin.X0[2] + (np.arange(nt) - nt // 2) * grid.dtheta
+    thetas = basin.X0[2] + (np.arange(nt) - nt // 2).astype(np.float64) * grid.dtheta
     mask = mask[:, order]
     g = landscape[:, iy0, :][:, order]
     sigma = basin.sigma
@@ -543,7 +558,10 @@ def basin_section(basin: Basin, grid: Grid, landscape: FloatArray, tolerance: fl
     outside = np.where(np.isfinite(g) & (g > sigma), g, sigma + tolerance)
     field_ = np.where(mask, g, outside)
     generator = contourpy.contour_generator(grid.xs, thetas, field_.T, fill_type="OuterOffset")
-    points, offsets = generator.filled(float(field_.min()) - 1.0, sigma)
+    filled = generator.filled(float(field_.min()) - 1.0, sigma)
+    # OuterOffset fill type: a list of point arrays and a list of ring offsets, never None
+    points = cast(list[FloatArray], filled[0])
+    offsets = cast(list[NDArray[np.uint32]], filled[1])
     pieces = []
     for pts, off in zip(points, offsets, strict=True):
         rings = [np.asarray(pts[off[i] : off[i + 1]], dtype=np.float64) for i in range(len(off) - 1)]
@@ -557,7 +575,7 @@ def basin_section(basin: Basin, grid: Grid, landscape: FloatArray, tolerance: fl
 
 
 def caging_set(
-    points: FloatArray,
+    points: ArrayLike,
     pin_radius: float = 0.0,
     grid_shape: tuple[int, int, int] | None = None,
     *,

@@ -49,7 +49,9 @@ def polygon_centroid(polygon: FloatArray) -> FloatArray:
     xn, yn = np.roll(x, -1), np.roll(y, -1)
     cross = x * yn - xn * y
     area = 0.5 * cross.sum()
-    return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6.0 * area)
+    moments = np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()], dtype=np.float64)
+    centroid: FloatArray = moments / (6.0 * area)
+    return centroid
 
 
 def _segments_cross(polygon: FloatArray) -> tuple[int, int] | None:
@@ -58,6 +60,7 @@ def _segments_cross(polygon: FloatArray) -> tuple[int, int] | None:
     a = polygon
     b = np.roll(polygon, -1, axis=0)
     d = b - a
+
     # orientation of point q relative to edge i: cross(d_i, q - a_i)
     def orient(i_pts: FloatArray, i_dir: FloatArray, q: FloatArray) -> FloatArray:
         return i_dir[:, None, 0] * (q[None, :, 1] - i_pts[:, None, 1]) - i_dir[:, None, 1] * (

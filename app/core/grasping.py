@@ -164,7 +164,7 @@ def grasp_grid(
     """
     rho = _check_rho(pin_radius)
     poly = np.ascontiguousarray(polygon, dtype=np.float64)
-    return _grid_kernel(  # type: ignore[no-any-return]
+    return _grid_kernel(
         poly,
         np.ascontiguousarray(xs, dtype=np.float64),
         np.ascontiguousarray(ys, dtype=np.float64),

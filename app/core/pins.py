@@ -66,7 +66,8 @@ class PinConfiguration:
     def pins_in_object_frame(self, pins_gripper_mm: FloatArray) -> FloatArray:
         """(4, 2) pin centres mapped from the gripper frame into the object frame (mm)."""
         x, y, theta = self.X
-        return (pins_gripper_mm - np.array([x, y])) @ rotation(theta)  # row-vector form of R(-theta)
+        local: FloatArray = (pins_gripper_mm - np.array([x, y])) @ rotation(theta)  # rows: R(-theta) p
+        return local
 
 
 def _pins(dx: float, dy: float) -> FloatArray:
@@ -157,7 +158,5 @@ def pin_configurations(
         return []
     stable = _configuration(result, "stable", result.primary.X0, clearance_mm, stroke_mm)
     x_s, theta_s = _most_tolerant(result)
-    tolerant = _configuration(
-        result, "tolerant", (x_s, result.section.y0, theta_s), clearance_mm, stroke_mm
-    )
+    tolerant = _configuration(result, "tolerant", (x_s, result.section.y0, theta_s), clearance_mm, stroke_mm)
     return [stable, tolerant]

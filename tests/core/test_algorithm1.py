@@ -7,7 +7,6 @@ import json
 from collections.abc import Callable
 from functools import cache
 from pathlib import Path
-from typing import cast
 
 import numpy as np
 import pytest
@@ -38,8 +37,7 @@ def _reference(name: str) -> Callable[[], shapes.FloatArray]:
 
 
 SHAPES: dict[str, Callable[[], shapes.FloatArray]] = {
-    # GOLDEN is unannotated, so mypy sees its values as untyped functions
-    **cast("dict[str, Callable[[], shapes.FloatArray]]", shapes.GOLDEN),
+    **shapes.GOLDEN,
     "piston": _reference("piston"),
     "mug_top": _reference("mug_top"),
     "knife": shapes.knife,

@@ -26,6 +26,7 @@ def section_shape(rings: list[tuple[np.ndarray, list[np.ndarray]]], scale: float
     """A section in the normalised plane (x / l, theta unwrapped about t0)."""
     parts = []
     for exterior, holes in rings:
+
         def norm(r: np.ndarray) -> list[tuple[float, float]]:
             return [(x / scale, t0 + _wrap(t - t0)) for x, t in r]
 
@@ -74,7 +75,7 @@ def test_rectangle_is_grasped_across_both_sides() -> None:
     assert len(r.families[0].members) == 4
     rep = r.families[0].representative
     assert rep.g0 == pytest.approx(w + h)
-    assert rep.X0 == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+    assert pytest.approx((0.0, 0.0, 0.0), abs=1e-9) == rep.X0
 
 
 def test_hexagon_grasps_every_30_degrees_off_the_flats() -> None:
@@ -145,7 +146,7 @@ def test_translation_and_vertex_order_change_nothing() -> None:
     moved = caging_set(reference_points("piston")[::-1] + [123.0, -45.0], grid_shape=(81, 81, 180))
     assert len(moved.families) == len(base.families)
     assert moved.primary is not None and base.primary is not None
-    assert moved.primary.X0 == pytest.approx(base.primary.X0, abs=1e-9)
+    assert pytest.approx(base.primary.X0, abs=1e-9) == moved.primary.X0
     assert moved.primary.volume == pytest.approx(base.primary.volume)
     np.testing.assert_allclose(moved.centroid_input, base.centroid_input + [123.0, -45.0])
 
@@ -157,7 +158,9 @@ def test_scaling_scales_lengths_and_leaves_angles() -> None:
     assert base.primary is not None and big.primary is not None
     assert big.primary.g0 == pytest.approx(s * base.primary.g0)
     assert big.primary.depth == pytest.approx(s * base.primary.depth)
-    assert big.primary.X0 == pytest.approx((s * base.primary.X0[0], s * base.primary.X0[1], base.primary.X0[2]))
+    assert (
+        pytest.approx((s * base.primary.X0[0], s * base.primary.X0[1], base.primary.X0[2])) == big.primary.X0
+    )
     assert big.primary.volume == pytest.approx(s * s * base.primary.volume)
 
 
@@ -188,8 +191,10 @@ def test_matches_independent_reference(name: str) -> None:
     x0, y0, t0 = r.primary.X0
     g = ref["grid"]
     match = [
-        b for b in ref["basins"]
-        if abs(b["X0"][0] - x0) <= 1.5 * g["dx"] and abs(b["X0"][1] - y0) <= 1.5 * g["dy"]
+        b
+        for b in ref["basins"]
+        if abs(b["X0"][0] - x0) <= 1.5 * g["dx"]
+        and abs(b["X0"][1] - y0) <= 1.5 * g["dy"]
         and abs(_wrap(b["X0"][2] - t0)) <= 1.5 * g["dtheta"]
     ]
     assert match, f"no reference basin at our X0 {r.primary.X0}"
@@ -200,7 +205,9 @@ def test_matches_independent_reference(name: str) -> None:
     # we drop the cells a flood descends past its final pass (docs/method.md); the reference keeps them,
     # which on the smallest basins (triangle: 1.9 mm^2 rad) is 2 % of the volume
     assert r.primary.volume == pytest.approx(b["volume_mm2rad"], rel=0.03)
-    rings = [(np.array(p["exterior"]), [np.array(h) for h in p.get("holes", [])]) for p in b["section_polygons"]]
+    rings = [
+        (np.array(p["exterior"]), [np.array(h) for h in p.get("holes", [])]) for p in b["section_polygons"]
+    ]
     theirs = section_shape(rings, math.sqrt(ref["area_mm2"]), b["X0"][2])
     theirs = translate(theirs, 0, t0 + _wrap(b["X0"][2] - t0) - b["X0"][2])
     assert iou(our_section(r), theirs) >= 0.95
@@ -247,8 +254,13 @@ def test_invalid_polygons(points: list[list[float]]) -> None:
 
 @pytest.mark.parametrize(
     "kwargs",
-    [{"pin_radius": -1.0}, {"pin_radius": math.nan}, {"grid_shape": (81, 81, 181)}, {"grid_shape": (3, 3, 8)},
-     {"tolerance_mm": -1.0}],
+    [
+        {"pin_radius": -1.0},
+        {"pin_radius": math.nan},
+        {"grid_shape": (81, 81, 181)},
+        {"grid_shape": (3, 3, 8)},
+        {"tolerance_mm": -1.0},
+    ],
 )
 def test_invalid_parameters(kwargs: dict) -> None:  # type: ignore[type-arg]
     with pytest.raises(InvalidInputError):

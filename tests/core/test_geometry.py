@@ -103,7 +103,7 @@ def test_canonical_axis_of_rectangle_is_its_long_side() -> None:
         (lambda: ASYMMETRIC_L, 1, False),
     ],
 )
-def test_symmetry_detection(make, order: int, mirrored: bool) -> None:  # type: ignore[no-untyped-def]
+def test_symmetry_detection(make, order: int, mirrored: bool) -> None:
     poly = as_polygon(make())
     poly = poly - polygon_centroid(poly)
     sym = symmetry(poly)

@@ -1,0 +1,119 @@
+"""The `cagenet` command: output document, plot, and one clear line for every bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from app.cli import main
+from tests import shapes
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "app" / "examples"
+
+
+def write_shape(tmp_path: Path, points: object, name: str = "shape.json") -> Path:
+    path = tmp_path / name
+    path.write_text(json.dumps({"points": points}))
+    return path
+
+
+def test_json_document_has_the_contract_keys(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    plot = tmp_path / "out.png"
+    code = main(
+        ["cage", str(EXAMPLES / "piston.json"), "--grid", "41", "41", "90", "--json", "--plot", str(plot)]
+    )
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    cs = doc["caging_set"]["analytic"]
+    for key in ("status", "polygon", "area", "volume", "stable_config", "spill_depth", "sigma_star", "g0"):
+        assert key in cs
+    assert cs["status"] == "caged"
+    assert set(cs["stable_config"]) == {"x_mm", "y_mm", "theta_rad"}
+    assert cs["spill_depth"] == pytest.approx(cs["sigma_star"] - cs["g0"], abs=1e-5)
+    assert doc["grid"]["nx"] == 41 and doc["grid"]["nt"] == 90
+    assert doc["basins"] and doc["basins"][0]["volume"] == pytest.approx(cs["volume"])
+    assert [pc["kind"] for pc in doc["pin_configurations"]] == ["stable", "tolerant"]
+    assert "total" in doc["timings_ms"] and doc["timings_ms"]["total"] >= doc["timings_ms"]["floods"]
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_no_cage_is_an_outcome_not_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = write_shape(tmp_path, shapes.knife().tolist())
+    assert main(["cage", str(path), "--json"]) == 0
+    cs = json.loads(capsys.readouterr().out)["caging_set"]["analytic"]
+    assert cs["status"] == "no_cage"
+    assert "tolerance" in cs["reason"]
+
+
+def test_human_summary(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["cage", str(EXAMPLES / "square.json"), "--grid", "41", "41", "90"]) == 0
+    out = capsys.readouterr().out
+    assert "caged: X0 = (0.00 mm, 0.00 mm" in out
+    assert "g0 = 80.00 mm" in out
+
+
+BAD_INPUTS = {
+    "not JSON": ("{nope", "is not JSON"),
+    "no points key": (json.dumps({"pts": [[0, 0]]}), '{"points"'),
+    "fewer than 3 points": (json.dumps({"points": [[0, 0], [1, 1]]}), "at least 3"),
+    "self-intersecting": (json.dumps({"points": [[0, 0], [10, 10], [10, 0], [0, 10]]}), "self-intersecting"),
+    "zero area": (json.dumps({"points": [[0, 0], [1, 0], [2, 0]]}), "zero area"),
+    "NaN": ('{"points": [[0, 0], [10, 0], [NaN, 10]]}', "non-finite"),
+    "strings": (json.dumps({"points": [["a", "b"], [1, 0], [0, 1]]}), "list of [x, y] pairs"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUTS))
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(
+    case: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text, expected = BAD_INPUTS[case]
+    shape = tmp_path / "bad.json"
+    shape.write_text(text)
+    plot = tmp_path / "plot.png"
+    assert main(["cage", str(shape), "--plot", str(plot), "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("cagenet: error: ")
+    assert expected in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.json"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["cage", "missing.json"], "cannot read missing.json"),
+        (["cage", "{ex}", "--grid", "81", "81"], "--grid"),
+        (["cage", "{ex}", "--grid", "81", "81", "181"], "even theta count"),
+        (["cage", "{ex}", "--pin-radius", "-1"], "--pin-radius"),
+        (["cage", "{ex}", "--plot", "/no/such/dir/p.png"], "does not exist"),
+        (["cage", "{ex}", "--method", "learned"], "--method"),
+    ],
+)
+def test_bad_arguments(argv: list[str], expected: str, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = [a.replace("{ex}", str(EXAMPLES / "square.json")) for a in argv]
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own errors exit from inside
+        code = int(exc.code or 0)
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expected in err[0]
+
+
+def test_console_script_is_installed(tmp_path: Path) -> None:
+    exe = shutil.which("cagenet") or str(Path(sys.executable).parent / "cagenet")
+    out = subprocess.run(
+        [exe, "cage", str(EXAMPLES / "mug_top.json"), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    assert json.loads(out.stdout)["caging_set"]["analytic"]["status"] == "caged"

@@ -1,0 +1,72 @@
+"""The Dockerfile, checked without a Docker engine: lint it, and run the commands it runs."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCKERFILE = (ROOT / "Dockerfile").read_text()
+
+
+def test_hadolint_passes() -> None:
+    exe = shutil.which("hadolint") or str(Path(sys.executable).parent / "hadolint")
+    out = subprocess.run([exe, str(ROOT / "Dockerfile")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_copied_paths_exist_and_tests_are_not_shipped() -> None:
+    for line in DOCKERFILE.splitlines():
+        if line.startswith("COPY "):
+            *sources, _dest = line.split()[1:]
+            for src in sources:
+                assert (ROOT / src).exists(), src
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    assert "tests" in ignored and ".git" in ignored
+
+
+def test_smoke_script_runs_against_this_install() -> None:
+    """docker/smoke.sh is the image's build-time check; here it runs against the installed package."""
+    bindir = Path(sys.executable).parent
+    env = {"PATH": f"{bindir}:/usr/bin:/bin"}
+    out = subprocess.run(
+        ["sh", str(ROOT / "docker" / "smoke.sh"), str(ROOT / "app" / "examples")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    assert "smoke test passed" in out.stdout
+
+
+def test_default_command_runs() -> None:
+    entry = json.loads(re.search(r"^ENTRYPOINT (\[.*\])$", DOCKERFILE, re.M).group(1))  # type: ignore[union-attr]
+    cmd = json.loads(re.search(r"^CMD (\[.*\])$", DOCKERFILE, re.M).group(1))  # type: ignore[union-attr]
+    argv = [
+        shutil.which(entry[0]) or str(Path(sys.executable).parent / entry[0]),
+        *cmd[:-1],
+        str(ROOT / cmd[-1]),
+    ]
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "caged" in out.stdout
+
+
+@pytest.mark.parametrize("line", [ln for ln in DOCKERFILE.splitlines() if ln.startswith("FROM ")])
+def test_base_image_is_pinned_to_a_python_minor(line: str) -> None:
+    assert re.match(r"FROM python:3\.1[1-9]-slim$", line)
+
+
+def test_ci_runs_the_readme_test_command_verbatim() -> None:
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split("## Quick start", 1)[1].split("```sh", 1)[1].split("```", 1)[0]
+    commands = [ln for ln in block.strip().splitlines() if ln.strip()]
+    assert len(commands) == 2
+    assert commands[1] in (ROOT / ".ci" / "run").read_text()

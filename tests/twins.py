@@ -1,0 +1,188 @@
+"""Slow, obviously-correct twins of the compiled core, for tests and benchmarks only.
+
+Each twin follows the SPEC text literally, one configuration or one cell at a time, with no
+structure to exploit: shapely does the geometry, ``heapq`` the floods. They are the reference the fast
+kernels are checked against, not an alternative implementation to ship.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from typing import Any, TypedDict
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["SlowBasin", "slow_floods", "slow_grasp_function"]
+
+# GEOS approximates each quarter circle of the pin dilation by this many segments: the chord error is
+# rho (1 - cos(pi / (4 * QUAD_SEGS))), about 5e-6 rho.
+QUAD_SEGS = 256
+
+
+def _axis_extremes(shape: Any, line: Any, coordinate: int) -> tuple[float, float]:
+    """Largest and smallest ``coordinate`` (0: x, 1: y) of the pieces where ``line`` meets ``shape``."""
+    crossing = shape.intersection(line)
+    if crossing.is_empty:
+        return -math.inf, math.inf
+    coords = shapely.get_coordinates(crossing)
+    return float(coords[:, coordinate].max()), float(coords[:, coordinate].min())
+
+
+def slow_grasp_function(polygon: ArrayLike, X: ArrayLike, pin_radius: float = 0.0) -> FloatArray:
+    """g(X) by placing the polygon and intersecting it with the gripper axes (SPEC §2, paper Eq. 1).
+
+    Parameters
+    ----------
+    polygon : (N, 2) float64, mm, object frame
+    X : (M, 3) float64, configurations (x mm, y mm, theta rad) in the gripper frame
+    pin_radius : float, mm; the placed polygon is dilated by it (shapely buffer, ``QUAD_SEGS``)
+
+    Returns
+    -------
+    (M,) float64, mm; +inf where an axis misses the (dilated) placed object.
+    """
+    poly_object_mm = np.asarray(polygon, dtype=np.float64)
+    configs = np.atleast_2d(np.asarray(X, dtype=np.float64))
+    reach = 10.0 * (float(np.abs(poly_object_mm).max()) + float(np.abs(configs[:, :2]).max()) + pin_radius)
+    x_axis = shapely.LineString([(-reach, 0.0), (reach, 0.0)])
+    y_axis = shapely.LineString([(0.0, -reach), (0.0, reach)])
+    out = np.empty(len(configs))
+    for i, (x, y, theta) in enumerate(configs):
+        c, s = math.cos(theta), math.sin(theta)
+        poly_gripper_mm = [(c * px - s * py + x, s * px + c * py + y) for px, py in poly_object_mm]
+        shape = shapely.Polygon(poly_gripper_mm)
+        if pin_radius > 0:
+            shape = shape.buffer(pin_radius, quad_segs=QUAD_SEGS)
+        c1, c3 = _axis_extremes(shape, x_axis, 0)
+        c2, c4 = _axis_extremes(shape, y_axis, 1)
+        if c1 < c3 or c2 < c4:
+            out[i] = math.inf
+        else:
+            out[i] = 2 * max(abs(c1), abs(c3)) + 2 * max(abs(c2), abs(c4))
+    return out
+
+
+class SlowBasin(TypedDict):
+    """One kept flood: its minimum, g there, spill level, why it stopped, and the flooded cells."""
+
+    cell: tuple[int, int, int]
+    g0: float
+    sigma: float
+    reason: str
+    region: set[int]
+
+
+def _neighbours(cell: tuple[int, int, int], shape: tuple[int, int, int]) -> set[tuple[int, int, int]]:
+    """The in-domain 26-neighbours of a cell, theta (last axis) periodic; never the cell itself."""
+    nx, ny, nt = shape
+    ix, iy, it = cell
+    found = set()
+    for a in (-1, 0, 1):
+        for b in (-1, 0, 1):
+            for d in (-1, 0, 1):
+                jx, jy, jt = ix + a, iy + b, (it + d) % nt
+                if 0 <= jx < nx and 0 <= jy < ny and (jx, jy, jt) != cell:
+                    found.add((jx, jy, jt))
+    return found
+
+
+def slow_floods(G: ArrayLike, delta: float, *, drop_beyond_pass: bool = False) -> list[SlowBasin]:
+    """Minima of the landscape ``G`` and their floods to the spill level (SPEC §3), the literal way.
+
+    A cell is an exit when it lies on the x/y edge or has an infeasible (+inf) 26-neighbour. A local
+    minimum is a finite, non-exit cell no higher than any of its 26-neighbours. Minima are flooded in
+    increasing (g, flat index); one already reached by an earlier flood is skipped. A flood pops cells in
+    increasing g from its minimum; the water level is the highest g popped so far. It stops at "pass"
+    when a popped cell lies more than ``delta`` below the level, at "escape" when the popped cell is an
+    exit (the level counts it), and "enclosed" if it runs out of cells. Floods with
+    sigma - g0 > delta are kept.
+
+    ``drop_beyond_pass``: when a flood stops at a pass, leave out of its region the cells popped after
+    the last rise of the water level that descend (through the cell that first pushed each of them)
+    from the cell that raised it: they are the far side of the pass. They still count as reached.
+
+    Returns
+    -------
+    The kept basins in flooding order; ``region`` holds the flat (C-order) indices of the popped
+    cells, the stopping cell excluded.
+    """
+    landscape = np.asarray(G, dtype=np.float64)
+    shape: tuple[int, int, int] = landscape.shape
+    nx, ny, _ = shape
+
+    def flat(cell: tuple[int, int, int]) -> int:
+        return int(np.ravel_multi_index(cell, shape))
+
+    def value(cell: tuple[int, int, int]) -> float:
+        return float(landscape[cell])
+
+    cells = [(ix, iy, it) for ix, iy, it in np.ndindex(*shape)]
+    exits = set()
+    for cell in cells:
+        ix, iy, _ = cell
+        on_edge = ix in (0, nx - 1) or iy in (0, ny - 1)
+        if on_edge or any(math.isinf(value(nb)) for nb in _neighbours(cell, shape)):
+            exits.add(cell)
+    minima = [
+        cell
+        for cell in cells
+        if math.isfinite(value(cell))
+        and cell not in exits
+        and all(value(cell) <= value(nb) for nb in _neighbours(cell, shape))
+    ]
+    minima.sort(key=lambda cell: (value(cell), flat(cell)))
+
+    reached: set[tuple[int, int, int]] = set()
+    kept: list[SlowBasin] = []
+    for start in minima:
+        if start in reached:
+            continue
+        g0 = value(start)
+        level = g0
+        reason = "enclosed"
+        popped: list[tuple[int, int, int]] = []
+        pushed_by: dict[tuple[int, int, int], tuple[int, int, int]] = {}
+        raised_at = 0  # index in ``popped`` of the cell that last raised the level
+        seen = {start}
+        heap = [(g0, flat(start), start)]
+        while heap:
+            g_cell, _, cell = heapq.heappop(heap)
+            if g_cell < level - delta:
+                reason = "pass"
+                break
+            if g_cell > level:
+                level = g_cell
+                raised_at = len(popped)
+            if cell in exits:
+                reason = "escape"
+                break
+            popped.append(cell)
+            for nb in _neighbours(cell, shape):
+                if nb not in seen and math.isfinite(value(nb)):
+                    seen.add(nb)
+                    pushed_by[nb] = cell
+                    heapq.heappush(heap, (value(nb), flat(nb), nb))
+        reached.update(popped)
+        region = set(popped)
+        if reason == "pass" and drop_beyond_pass:
+            beyond = {popped[raised_at]}
+            for cell in popped[raised_at + 1 :]:
+                if pushed_by[cell] in beyond:
+                    beyond.add(cell)
+                    region.discard(cell)
+        if level - g0 > delta:
+            kept.append(
+                SlowBasin(
+                    cell=start,
+                    g0=g0,
+                    sigma=level,
+                    reason=reason,
+                    region={flat(cell) for cell in region},
+                )
+            )
+    return kept
