@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
@@ -78,8 +79,9 @@ def _cmd_cage(args: argparse.Namespace) -> int:
         grid_shape=tuple(args.grid) if args.grid else None,
         tolerance_mm=args.tolerance,
     )
+    started = time.perf_counter()
     pins = pin_configurations(result, clearance_mm=args.clearance, stroke_mm=args.stroke)
-    doc = caging_document(result, pins)
+    doc = caging_document(result, pins, {"pins": 1e3 * (time.perf_counter() - started)})
     if plot_target is not None:
         from app.plotting import save_caging_plot
 

@@ -123,8 +123,17 @@ def caging_set_document(result: CagingResult) -> Json:
     return doc
 
 
-def caging_document(result: CagingResult, pins: list[PinConfiguration]) -> Json:
-    """The document `cagenet cage --json` prints: SPEC §7's fields that an analytic run computes."""
+def caging_document(
+    result: CagingResult, pins: list[PinConfiguration], extra_timings_ms: dict[str, float] | None = None
+) -> Json:
+    """The document `cagenet cage --json` prints: SPEC §7's fields that an analytic run computes.
+
+    ``extra_timings_ms``: stages run after the caging set (pin configurations, ...); they are added to
+    the per-stage timings and to ``total``.
+    """
+    timings = {k: v for k, v in result.timings_ms.items() if k != "total"}
+    timings.update(extra_timings_ms or {})
+    timings["total"] = result.timings_ms["total"] + sum((extra_timings_ms or {}).values())
     g = result.grid
     nx, ny, nt = g.shape
     return {
@@ -153,7 +162,7 @@ def caging_document(result: CagingResult, pins: list[PinConfiguration]) -> Json:
             "dtheta_rad": _r(g.dtheta),
             "tolerance_mm": _r(result.tolerance),
         },
-        "timings_ms": {k: round(v, 3) for k, v in result.timings_ms.items()},
+        "timings_ms": {k: round(v, 3) for k, v in timings.items()},
         "frames": "X = (x, y, theta): object pose in the gripper frame, p_gripper = R(theta) p + (x, y); "
         "object frame = input axes, origin at the area centroid (object.centroid_mm)",
     }
@@ -165,7 +174,7 @@ def summary_lines(doc: Json) -> list[str]:
     grid = doc["grid"]
     lines = [
         f"grid {grid['nx']} x {grid['ny']} x {grid['nt']}, tolerance {grid['tolerance_mm']:.3f} mm, "
-        f"{len(doc['basins'])} basin families"
+        f"{len(doc['basins'])} basin {'family' if len(doc['basins']) == 1 else 'families'}"
     ]
     if cs["status"] != "caged":
         lines.append(f"no cage: {cs['reason']}")

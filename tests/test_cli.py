@@ -38,7 +38,9 @@ def test_json_document_has_the_contract_keys(tmp_path: Path, capsys: pytest.Capt
     assert doc["grid"]["nx"] == 41 and doc["grid"]["nt"] == 90
     assert doc["basins"] and doc["basins"][0]["volume"] == pytest.approx(cs["volume"])
     assert [pc["kind"] for pc in doc["pin_configurations"]] == ["stable", "tolerant"]
-    assert "total" in doc["timings_ms"] and doc["timings_ms"]["total"] >= doc["timings_ms"]["floods"]
+    stages = ("grid", "landscape", "minima", "floods", "families", "section", "pins")
+    assert set(doc["timings_ms"]) == {*stages, "total"}
+    assert doc["timings_ms"]["total"] >= sum(doc["timings_ms"][s] for s in stages) - 0.01
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
