@@ -152,6 +152,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CagenetError as exc:
         print(f"cagenet: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except MemoryError:
+        print("cagenet: error: out of memory: try a smaller --grid", file=sys.stderr)
+        return EXIT_USAGE
     return code
 
 

@@ -30,9 +30,7 @@ def _figure(result: CagingResult, pins: list[PinConfiguration], title: str) -> F
     grid = result.grid
     basin, section = result.primary, result.section
     if basin is not None and section is not None:
-        it0 = basin.cell[2]
-        order = (it0 + np.arange(grid.shape[2]) - grid.shape[2] // 2) % grid.shape[2]
-        g_slice = result.landscape[:, basin.cell[1], :][:, order]
+        g_slice = section.landscape_slice(result.landscape, grid)
         thetas = section.thetas
         y0 = section.y0
     else:

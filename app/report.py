@@ -9,7 +9,7 @@ import math
 from typing import Any
 
 from app.core.caging import Basin, BasinFamily, CagingResult, Section
-from app.core.geometry import FloatArray
+from app.core.geometry import FloatArray, polygon_area
 from app.core.pins import PinConfiguration
 
 __all__ = ["caging_document", "caging_set_document", "summary_lines"]
@@ -82,6 +82,7 @@ def _pins(pc: PinConfiguration, centroid_input: FloatArray) -> Json:
         },
         "start_opening_mm": {"x_pair": _r(pc.start_opening_mm[0]), "y_pair": _r(pc.start_opening_mm[1])},
         "fits_stroke": pc.fits_stroke,
+        "squeeze": {"outcome": pc.squeeze.value, "final_config": _config(pc.squeeze_final)},
         "pins_gripper_mm": {
             "contact": pins(pc.pins_contact_gripper_mm),
             "start": pins(pc.pins_start_gripper_mm),
@@ -140,7 +141,7 @@ def caging_document(
         "object": {
             "polygon_mm": _ring(result.polygon + result.centroid_input),
             "centroid_mm": [_r(c) for c in result.centroid_input],
-            "area_mm2": _r(result.scale_mm**2),
+            "area_mm2": _r(polygon_area(result.polygon)),
             "symmetry": {
                 "rotation_order": result.symmetry.rotation_order,
                 "mirror_angle_rad": None
@@ -194,6 +195,7 @@ def summary_lines(doc: Json) -> list[str]:
                 f"margins +-{m['x_mm']:.2f} mm / +-{math.degrees(m['theta_rad']):.1f} deg, start opening "
                 f"{pc['start_opening_mm']['x_pair']:.1f} x {pc['start_opening_mm']['y_pair']:.1f} mm"
                 + ("" if pc["fits_stroke"] else " (exceeds the stroke)")
+                + f", squeeze: {pc['squeeze']['outcome']}"
             )
     lines.append(f"time {doc['timings_ms']['total']:.1f} ms")
     return lines

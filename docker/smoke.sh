@@ -1,6 +1,7 @@
 #!/bin/sh
-# Smoke test of an installed cagenet: what the image runs at build time, and what tests/test_docker.py
-# runs on the host, so that the Dockerfile's commands are known to work without a Docker engine.
+# Smoke test of an installed cagenet: what the image runs at build time, and what the test suite
+# runs on the host (tests/test_packaging.py): the Dockerfile's commands are known to work without a
+# Docker engine.
 set -eu
 examples="${1:-app/examples}"
 cagenet --version

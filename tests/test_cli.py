@@ -96,6 +96,10 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(
         (["cage", "{ex}", "--pin-radius", "-1"], "--pin-radius"),
         (["cage", "{ex}", "--plot", "/no/such/dir/p.png"], "does not exist"),
         (["cage", "{ex}", "--method", "learned"], "--method"),
+        (["cage", "{ex}", "--grid", "2001", "2001", "2000"], "limit of"),
+        (["cage", "{ex}", "--grid", "99999999999999999999", "5", "8"], "limit of"),
+        (["cage", "{ex}", "--pin-radius", "1e308"], "pin_radius"),
+        (["cage", "{ex}", "--clearance", "1e308"], "clearance"),
     ],
 )
 def test_bad_arguments(argv: list[str], expected: str, capsys: pytest.CaptureFixture[str]) -> None:

@@ -96,11 +96,11 @@ def _slice(result: CagingResult) -> _Slice:
     basin = _primary(result)
     grid = result.grid
     nt = grid.shape[2]
-    ix0, iy0, it0 = basin.cell
-    # the same cyclic reordering as basin_section, so masks compare cell by cell; being a rotation of
-    # the columns it keeps theta periodic between the first and last column
-    order = (it0 + np.arange(nt) - nt // 2) % nt
-    g = np.asarray(result.landscape[:, iy0, :][:, order], dtype=np.float64)
+    ix0 = basin.cell[0]
+    assert result.section is not None  # a primary basin always comes with its section
+    # the section's column order, so masks compare cell by cell; being a rotation of the columns it
+    # keeps theta periodic between the first and last column
+    g = np.asarray(result.section.landscape_slice(result.landscape, grid), dtype=np.float64)
     infeasible = ~np.isfinite(g)
     near_infeasible = ndimage.maximum_filter(
         infeasible, footprint=_EIGHT, mode=("constant", "wrap"), cval=False

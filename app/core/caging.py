@@ -30,12 +30,12 @@ from app.core.geometry import (
     Symmetry,
     as_polygon,
     max_radius,
-    min_width,
     polygon_area,
     polygon_centroid,
     symmetry,
+    thinnest_part,
 )
-from app.core.grasping import grasp_grid
+from app.core.grasping import check_pin_radius, grasp_grid
 from app.errors import InvalidInputError
 
 __all__ = [
@@ -53,7 +53,9 @@ __all__ = [
 
 DEFAULT_GRID = (81, 81, 180)
 DEFAULT_CELL_BUDGET = 4_000_000
-DEFAULT_CELLS_ACROSS = 10
+DEFAULT_CELLS_ACROSS = 8
+# about 40 bytes a cell at the peak: 20 million cells stay under 1 GiB
+DEFAULT_MAX_CELLS = 20_000_000
 
 STOP_PASS, STOP_ESCAPE, STOP_ENCLOSED = 0, 1, 2
 _STOP_NAMES = {STOP_PASS: "pass", STOP_ESCAPE: "escape", STOP_ENCLOSED: "enclosed"}
@@ -122,25 +124,32 @@ def make_grid(
     *,
     cells_across: int = DEFAULT_CELLS_ACROSS,
     cell_budget: int = DEFAULT_CELL_BUDGET,
+    max_cells: int = DEFAULT_MAX_CELLS,
 ) -> Grid:
     """The grid for a polygon in the object frame.
 
-    With ``shape`` None the default 81 x 81 x 180 is refined in x and y until the polygon's thinnest
-    extent (its smallest caliper width) spans ``cells_across`` cells, within ``cell_budget`` cells in
-    all: a knife blade 8 mm thick on a 270 mm domain is otherwise one or two cells wide.
+    With ``shape`` None the default 81 x 81 x 180 is refined in x and y until the polygon's thin parts
+    (``geometry.thinnest_part``: bars, blades, handles) span ``cells_across`` cells, within
+    ``cell_budget`` cells in all: a 3 mm bar on a 120 mm domain is otherwise two cells wide. An
+    explicit ``shape`` must have odd nx and ny (x = y = 0 on the grid, where symmetric objects have
+    their grasps), an even nt (theta = 0 and -pi on the grid) and at most ``max_cells`` cells.
     """
     radius = max_radius(polygon, np.zeros(2)) + pin_radius
     if shape is None:
         nx, _, nt = DEFAULT_GRID
-        width = min_width(polygon) + 2 * pin_radius
+        width = thinnest_part(polygon) + 2 * pin_radius
         needed = math.ceil(2 * radius * cells_across / width) + 1
         cap = int(math.sqrt(cell_budget / nt))
-        nx = max(nx, min(needed, cap))
-        nx += 1 - nx % 2  # odd: x = y = 0 lies on the grid
+        cap -= 1 - cap % 2
+        nx = max(nx, min(needed + 1 - needed % 2, cap))
         shape = (nx, nx, nt)
-    nx, ny, nt = shape
-    if min(nx, ny) < 5 or nt < 8 or nt % 2:
-        raise InvalidInputError(f"grid must be at least 5 x 5 x 8 with an even theta count, got {shape}")
+    nx, ny, nt = (int(v) for v in shape)
+    if min(nx, ny) < 5 or nt < 8 or nt % 2 or nx % 2 == 0 or ny % 2 == 0:
+        raise InvalidInputError(
+            f"grid must be at least 5 x 5 x 8 with odd nx, ny and an even theta count, got {tuple(shape)}"
+        )
+    if nx * ny * nt > max_cells:
+        raise InvalidInputError(f"grid {nx} x {ny} x {nt} has more than the limit of {max_cells:,} cells")
     thetas = -math.pi + 2 * math.pi * np.arange(nt) / nt
     return Grid(np.linspace(-radius, radius, nx), np.linspace(-radius, radius, ny), thetas, radius)
 
@@ -423,13 +432,20 @@ class SectionPiece:
 class Section:
     """The section of a basin at y = y0 in the (x, theta) plane, theta unwrapped about theta0.
 
-    ``mask`` is the basin's cells in that slice, (nx, nt), columns ordered like ``thetas``.
+    ``mask`` is the basin's cells in that slice, (nx, nt), columns ordered like ``thetas``: column j
+    is the grid's theta index ``columns[j]``.
     """
 
     y0: float
     pieces: tuple[SectionPiece, ...]
     thetas: FloatArray
     mask: NDArray[np.bool_] = field(repr=False)
+    columns: NDArray[np.int64] = field(repr=False)
+
+    def landscape_slice(self, landscape: FloatArray, grid: Grid) -> FloatArray:
+        """g on this section's plane, (nx, nt), in the section's column order."""
+        iy0 = round((self.y0 - grid.ys[0]) / grid.dy)
+        return landscape[:, iy0, :][:, self.columns]
 
     @property
     def area(self) -> float:
@@ -555,7 +571,7 @@ def basin_section(basin: Basin, grid: Grid, landscape: FloatArray, tolerance: fl
     # outside the basin a cell counts as above the spill level, even when g there is lower (it lies
     # beyond a pass); that puts the outline at the basin's own cells on a pass and interpolated on
     # sigma* elsewhere
-    outside = np.where(np.isfinite(g) & (g > sigma), g, sigma + tolerance)
+    outside = np.where(np.isfinite(g) & (g > sigma), g, sigma + max(tolerance, grid.dx + grid.dy))
     field_ = np.where(mask, g, outside)
     generator = contourpy.contour_generator(grid.xs, thetas, field_.T, fill_type="OuterOffset")
     filled = generator.filled(float(field_.min()) - 1.0, sigma)
@@ -565,9 +581,12 @@ def basin_section(basin: Basin, grid: Grid, landscape: FloatArray, tolerance: fl
     pieces = []
     for pts, off in zip(points, offsets, strict=True):
         rings = [np.asarray(pts[off[i] : off[i + 1]], dtype=np.float64) for i in range(len(off) - 1)]
-        pieces.append(SectionPiece(rings[0], tuple(rings[1:])))
+        piece = SectionPiece(rings[0], tuple(rings[1:]))
+        # marching squares leaves slivers where a single corner of a cell dips under sigma*
+        if piece.area >= 0.01 * grid.dx * grid.dtheta:
+            pieces.append(piece)
     pieces.sort(key=lambda p: -p.area)
-    return Section(float(grid.ys[iy0]), tuple(pieces), thetas, mask)
+    return Section(float(grid.ys[iy0]), tuple(pieces), thetas, mask, order)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -583,6 +602,7 @@ def caging_set(
     tolerance_floor_mm: float = 0.0,
     cells_across: int = DEFAULT_CELLS_ACROSS,
     cell_budget: int = DEFAULT_CELL_BUDGET,
+    max_cells: int = DEFAULT_MAX_CELLS,
     symmetry_tolerance: float = 0.01,
 ) -> CagingResult:
     """The analytic caging set of a silhouette (paper Sec. 2.1, SPEC §3).
@@ -608,11 +628,12 @@ def caging_set(
         return now
 
     poly_in = as_polygon(points)
-    if not (math.isfinite(pin_radius) and pin_radius >= 0):
-        raise InvalidInputError(f"pin_radius must be a finite number >= 0 mm, got {pin_radius!r}")
+    pin_radius = check_pin_radius(pin_radius)
     centroid = polygon_centroid(poly_in)
     poly = poly_in - centroid
-    grid = make_grid(poly, pin_radius, grid_shape, cells_across=cells_across, cell_budget=cell_budget)
+    grid = make_grid(
+        poly, pin_radius, grid_shape, cells_across=cells_across, cell_budget=cell_budget, max_cells=max_cells
+    )
     if tolerance_mm is None:
         tolerance = max(grid.dx + grid.dy, tolerance_floor_mm)
     elif math.isfinite(tolerance_mm) and tolerance_mm >= 0:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -28,6 +29,7 @@ __all__ = [
     "resample_outline",
     "rotation",
     "symmetry",
+    "thinnest_part",
 ]
 
 
@@ -54,44 +56,70 @@ def polygon_centroid(polygon: FloatArray) -> FloatArray:
     return centroid
 
 
+@numba.njit(cache=True, nogil=True)
+def _orient(ax: float, ay: float, bx: float, by: float, px: float, py: float) -> float:
+    return (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+
+
+@numba.njit(cache=True, nogil=True)
+def _on_segment(ax: float, ay: float, bx: float, by: float, px: float, py: float) -> bool:
+    return min(ax, bx) <= px <= max(ax, bx) and min(ay, by) <= py <= max(ay, by)
+
+
+@numba.njit(cache=True, nogil=True)
+def _first_crossing(poly: NDArray[np.float64], eps: float) -> tuple[int, int]:
+    """First pair of non-adjacent edges that cross or touch, else (-1, -1).
+
+    All pairs with a bounding-box reject: O(N^2) time, O(1) memory (a 20,000-vertex outline is
+    2e8 cheap rejects, not 4e8 floats of temporaries). ``eps`` is the orientation tolerance, mm^2.
+    """
+    n = poly.shape[0]
+    for i in range(n):
+        i2 = i + 1 if i + 1 < n else 0
+        ax, ay, bx, by = poly[i, 0], poly[i, 1], poly[i2, 0], poly[i2, 1]
+        for j in range(i + 2, n):
+            if i == 0 and j == n - 1:
+                continue  # the closing edge is adjacent to the first
+            j2 = j + 1 if j + 1 < n else 0
+            cx, cy, dx, dy = poly[j, 0], poly[j, 1], poly[j2, 0], poly[j2, 1]
+            if max(cx, dx) < min(ax, bx) or min(cx, dx) > max(ax, bx):
+                continue
+            if max(cy, dy) < min(ay, by) or min(cy, dy) > max(ay, by):
+                continue
+            o1 = _orient(ax, ay, bx, by, cx, cy)
+            o2 = _orient(ax, ay, bx, by, dx, dy)
+            o3 = _orient(cx, cy, dx, dy, ax, ay)
+            o4 = _orient(cx, cy, dx, dy, bx, by)
+            if ((o1 > eps and o2 < -eps) or (o1 < -eps and o2 > eps)) and (
+                (o3 > eps and o4 < -eps) or (o3 < -eps and o4 > eps)
+            ):
+                return i, j
+            # touching: an endpoint of one edge on the other (a pinched outline is not simple either)
+            if (
+                (abs(o1) <= eps and _on_segment(ax, ay, bx, by, cx, cy))
+                or (abs(o2) <= eps and _on_segment(ax, ay, bx, by, dx, dy))
+                or (abs(o3) <= eps and _on_segment(cx, cy, dx, dy, ax, ay))
+                or (abs(o4) <= eps and _on_segment(cx, cy, dx, dy, bx, by))
+            ):
+                return i, j
+    return -1, -1
+
+
 def _segments_cross(polygon: FloatArray) -> tuple[int, int] | None:
-    """First pair of non-adjacent edges that touch or cross, else None. O(N^2) but vectorised."""
-    n = len(polygon)
-    a = polygon
-    b = np.roll(polygon, -1, axis=0)
-    d = b - a
-
-    # orientation of point q relative to edge i: cross(d_i, q - a_i)
-    def orient(i_pts: FloatArray, i_dir: FloatArray, q: FloatArray) -> FloatArray:
-        return i_dir[:, None, 0] * (q[None, :, 1] - i_pts[:, None, 1]) - i_dir[:, None, 1] * (
-            q[None, :, 0] - i_pts[:, None, 0]
-        )
-
-    o1 = orient(a, d, a)  # [i, j]: a_j relative to edge i
-    o2 = orient(a, d, b)  # b_j relative to edge i
-    scale = float(np.abs(polygon).max()) ** 2 + 1e-300
-    eps = 1e-12 * scale
-    straddle_i = (o1 * o2) < -eps * eps  # edge j's endpoints on both sides of edge i's line
-    straddle = straddle_i & straddle_i.T
-    idx = np.arange(n)
-    adjacent = (np.abs(idx[:, None] - idx[None, :]) <= 1) | (np.abs(idx[:, None] - idx[None, :]) == n - 1)
-    hits = np.argwhere(straddle & ~adjacent)
-    if len(hits):
-        i, j = hits[0]
-        return int(i), int(j)
-    # a vertex lying on a non-adjacent edge (touching) is also not a simple polygon
-    on_line = np.abs(o1) <= eps
-    t = ((a[None, :, :] - a[:, None, :]) * d[:, None, :]).sum(axis=2) / (d * d).sum(axis=1)[:, None]
-    touching = on_line & (t > 1e-9) & (t < 1 - 1e-9)
-    adjacent_v = (idx[None, :] == idx[:, None]) | (idx[None, :] == (idx[:, None] + 1) % n)
-    hits = np.argwhere(touching & ~adjacent_v)
-    if len(hits):
-        i, j = hits[0]
-        return int(i), int(j)
-    return None
+    centred = np.ascontiguousarray(polygon - polygon.mean(axis=0))
+    extent = float(np.abs(centred).max())
+    i, j = _first_crossing(centred, 1e-12 * extent * extent)
+    return None if i < 0 else (int(i), int(j))
 
 
-def as_polygon(points: ArrayLike, *, name: str = "polygon") -> FloatArray:
+MAX_COORDINATE_MM = 1e6
+MIN_EXTENT_MM = 1e-3
+DEFAULT_MAX_VERTICES = 20_000
+
+
+def as_polygon(
+    points: ArrayLike, *, name: str = "polygon", max_vertices: int = DEFAULT_MAX_VERTICES
+) -> FloatArray:
     """Validate and normalise a simple polygon.
 
     Parameters
@@ -107,16 +135,27 @@ def as_polygon(points: ArrayLike, *, name: str = "polygon") -> FloatArray:
     Raises
     ------
     InvalidPolygonError
-        Fewer than 3 distinct points, non-finite coordinates, zero area or self-intersection.
+        Fewer than 3 distinct points or more than ``max_vertices``, non-numeric or non-finite
+        coordinates, coordinates beyond +-1e6 mm or a span under 1e-3 mm (wrong units), zero area,
+        self-intersection.
     """
     try:
-        arr = np.asarray(points, dtype=np.float64)
+        raw = np.asarray(points)
     except (TypeError, ValueError) as exc:
         raise InvalidPolygonError(f"{name} must be a list of [x, y] pairs of numbers ({exc})") from None
+    if raw.dtype.kind not in "iuf":  # strings, booleans and mixed objects are not coordinates
+        raise InvalidPolygonError(f"{name} must be a list of [x, y] pairs of numbers, got {raw.dtype} values")
+    arr = raw.astype(np.float64)
     if arr.ndim != 2 or arr.shape[1] != 2:
         raise InvalidPolygonError(f"{name} must have shape (N, 2), got {arr.shape}")
+    if len(arr) > max_vertices:
+        raise InvalidPolygonError(f"{name} has {len(arr)} vertices, more than the limit {max_vertices}")
     if not np.isfinite(arr).all():
         raise InvalidPolygonError(f"{name} has non-finite coordinates (NaN or inf)")
+    if np.abs(arr).max() > MAX_COORDINATE_MM:
+        raise InvalidPolygonError(
+            f"{name} has coordinates beyond +-{MAX_COORDINATE_MM:g} mm (got {np.abs(arr).max():.3g} mm)"
+        )
     keep = np.ones(len(arr), dtype=bool)
     if len(arr) > 1:
         keep[1:] = np.any(arr[1:] != arr[:-1], axis=1)
@@ -129,6 +168,10 @@ def as_polygon(points: ArrayLike, *, name: str = "polygon") -> FloatArray:
     thinness = np.linalg.svd(arr - arr.mean(axis=0), compute_uv=False)[-1]
     if extent == 0.0 or thinness <= 1e-12 * extent:  # all points on one line
         raise InvalidPolygonError(f"{name} has zero area")
+    if extent < MIN_EXTENT_MM:
+        raise InvalidPolygonError(
+            f"{name} spans {extent:.3g} mm, less than {MIN_EXTENT_MM:g} mm: check the units"
+        )
     crossing = _segments_cross(arr)
     if crossing is not None:
         i, j = crossing
@@ -271,7 +314,7 @@ def symmetry(polygon: FloatArray, rel_tol: float = 0.01, max_order: int = 12) ->
     phi = np.arctan2(probe[:, 1], probe[:, 0])
     is_peak = (radius >= np.roll(radius, 1)) & (radius >= np.roll(radius, -1))
     peaks = np.argsort(-np.where(is_peak, radius, -np.inf))[:12]
-    peaks = peaks[np.isfinite(radius[peaks])]
+    peaks = peaks[is_peak[peaks]]
     candidates = [canonical_frame(polygon).alpha]
     candidates.append(candidates[0] + math.pi / 2)
     for a in range(len(peaks)):
@@ -285,3 +328,42 @@ def symmetry(polygon: FloatArray, rel_tol: float = 0.01, max_order: int = 12) ->
         if maps_onto_itself(np.array([[c, s], [s, -c]])):
             return Symmetry(order, math.remainder(beta, math.pi))
     return Symmetry(order, None)
+
+
+def thinnest_part(polygon: FloatArray, area_fraction: float = 0.05, pixels: int = 256) -> float:
+    """Width (mm) of the polygon's thin parts: bars, blades, handles, arms.
+
+    The largest width w such that the morphological opening by a disc of diameter w keeps all but
+    ``area_fraction`` of the area: the parts narrower than w make up at most that fraction. A bar or a
+    handle is thin over its length and is found; a tapering corner is thin only at its tip, holds
+    little area, and does not count (the plain "smallest width of the medial axis" would be zero for
+    every corner). Computed on the polygon rasterised with ``pixels`` across its larger extent, by
+    bisection on w with two distance transforms per step.
+    """
+    import cv2
+
+    lo = polygon.min(axis=0)
+    size = float(np.ptp(polygon, axis=0).max())
+    scale = (pixels - 1) / size
+    shape = (np.ptp(polygon, axis=0) * scale).astype(int) + 8
+    mask = np.zeros((int(shape[1]), int(shape[0])), dtype=np.uint8)
+    vertices = np.round((polygon - lo) * scale * 16).astype(np.int32) + 4 * 16
+    cv2.fillPoly(mask, [vertices.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=4)
+    dist = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    area = float(mask.sum())
+
+    def kept(radius: float) -> float:
+        centres = (dist >= radius).astype(np.uint8)
+        if not centres.any():
+            return 0.0
+        reach = cv2.distanceTransform(1 - centres, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        return float(((reach <= radius) & (mask > 0)).sum()) / area
+
+    low, high = 0.0, float(dist.max())
+    for _ in range(12):
+        mid = 0.5 * (low + high)
+        if kept(mid) >= 1.0 - area_fraction:
+            low = mid
+        else:
+            high = mid
+    return 2.0 * low / scale

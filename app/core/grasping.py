@@ -32,6 +32,7 @@ from app.errors import InvalidInputError
 __all__ = [
     "AxisContacts",
     "axis_contacts",
+    "check_pin_radius",
     "grasp_function",
     "grasp_grid",
 ]
@@ -135,10 +136,16 @@ def _points_kernel(poly: NDArray[np.float64], X: NDArray[np.float64], rho: float
     return out
 
 
-def _check_rho(pin_radius: float) -> float:
+MAX_PIN_RADIUS_MM = 1e4
+
+
+def check_pin_radius(pin_radius: float) -> float:
+    """The pin radius as a float, or InvalidInputError naming the expected range."""
     rho = float(pin_radius)
-    if not (math.isfinite(rho) and rho >= 0.0):
-        raise InvalidInputError(f"pin_radius must be a finite number >= 0 mm, got {pin_radius!r}")
+    if not (math.isfinite(rho) and 0.0 <= rho <= MAX_PIN_RADIUS_MM):
+        raise InvalidInputError(
+            f"pin_radius must be a number in [0, {MAX_PIN_RADIUS_MM:g}] mm, got {pin_radius!r}"
+        )
     return rho
 
 
@@ -162,7 +169,7 @@ def grasp_grid(
     -------
     (nx, ny, nt) float64, mm; +inf where an axis misses the object (the object escapes).
     """
-    rho = _check_rho(pin_radius)
+    rho = check_pin_radius(pin_radius)
     poly = np.ascontiguousarray(polygon, dtype=np.float64)
     return _grid_kernel(
         poly,
@@ -206,7 +213,7 @@ class AxisContacts:
 
 def axis_contacts(polygon: FloatArray, X: ArrayLike, pin_radius: float = 0.0) -> AxisContacts:
     """Pin contact coordinates c1..c4 for configurations X, shape (M, 3) or (3,): (x mm, y mm, theta rad)."""
-    rho = _check_rho(pin_radius)
+    rho = check_pin_radius(pin_radius)
     Xa = np.atleast_2d(np.asarray(X, dtype=np.float64))
     if Xa.ndim != 2 or Xa.shape[1] != 3:
         raise InvalidInputError(f"configurations must have shape (M, 3), got {Xa.shape}")

@@ -15,12 +15,14 @@ from scipy import ndimage
 from app.core.caging import CagingResult, Section
 from app.core.geometry import FloatArray, rotation
 from app.core.grasping import axis_contacts
+from app.core.squeeze import SqueezeOutcome, classify_squeeze, squeeze
 from app.errors import InvalidInputError
 
 __all__ = ["Margins", "PinConfiguration", "pin_configurations", "section_margins"]
 
 DEFAULT_CLEARANCE_MM = 2.0
 DEFAULT_STROKE_MM = 150.0
+MAX_LENGTH_MM = 1e6
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,8 @@ class PinConfiguration:
     twice the clearance; starting wider lets the first pair to touch shove the object (SPEC §4).
     ``pins_contact_gripper_mm`` and ``pins_start_gripper_mm``: (4, 2) pin centres, pins 1..4 on +x,
     +y, -x, -y. ``T_object_gripper``: the gripper's (x mm, y mm, yaw rad) in the object frame.
+    ``squeeze``: where the quasi-static squeeze from X ends, checked against the stable grasp
+    (``squeeze_final`` is the configuration it ends at).
     """
 
     kind: str
@@ -62,6 +66,8 @@ class PinConfiguration:
     T_object_gripper: tuple[float, float, float]
     margins: Margins
     fits_stroke: bool
+    squeeze: SqueezeOutcome
+    squeeze_final: tuple[float, float, float]
 
     def pins_in_object_frame(self, pins_gripper_mm: FloatArray) -> FloatArray:
         """(4, 2) pin centres mapped from the gripper frame into the object frame (mm)."""
@@ -99,31 +105,50 @@ def _interval_around(section: Section, axis: int, line_value: float, at: float) 
     return float(at - below[-1]), float(above[0] - at)
 
 
-def section_margins(section: Section, x: float, theta: float) -> Margins:
+def section_margins(section: Section, x: float, theta: float, full_turn: bool = False) -> Margins:
+    """Margins measured on the section's outline along the lines through (x, theta).
+
+    ``full_turn``: the section holds every theta at this x, so any orientation error is tolerated (the
+    outline's edge at theta0 +- pi is the unwrap seam, not a boundary).
+    """
     xm, xp = _interval_around(section, 0, theta, x)
-    tm, tp = _interval_around(section, 1, x, theta)
+    tm, tp = (math.pi, math.pi) if full_turn else _interval_around(section, 1, x, theta)
     return Margins(xm, xp, tm, tp)
 
 
-def _most_tolerant(result: CagingResult) -> tuple[float, float]:
-    """(x, theta) deepest inside the section in the normalised plane (x / l, theta)."""
-    assert result.section is not None
+def _most_tolerant(result: CagingResult) -> tuple[int, int]:
+    """(ix, column) of the section cell deepest inside it in the normalised plane (x / l, theta).
+
+    theta is periodic: the mask is padded around in theta (its x edges count as outside). Among cells
+    of equal depth the one nearest X0 wins, so a flat-bottomed section does not report a corner.
+    """
+    assert result.section is not None and result.primary is not None
     mask = result.section.mask
-    padded = np.pad(mask, 1)  # the slice's own edge is outside
-    depth = ndimage.distance_transform_edt(
-        padded, sampling=(result.grid.dx / result.scale_mm, result.grid.dtheta)
-    )[1:-1, 1:-1]
-    ix, j = np.unravel_index(int(np.argmax(depth)), depth.shape)
-    return float(result.grid.xs[ix]), float(result.section.thetas[j])
+    nt = mask.shape[1]
+    half = nt // 2
+    padded = np.pad(np.pad(mask, ((0, 0), (half, half)), mode="wrap"), ((1, 1), (0, 0)))
+    scale = result.scale_mm
+    depth = ndimage.distance_transform_edt(padded, sampling=(result.grid.dx / scale, result.grid.dtheta))
+    depth = depth[1:-1, half : half + nt]
+    ix0, j0 = result.primary.cell[0], nt // 2
+    ii, jj = np.nonzero(depth >= depth.max() * (1 - 1e-9))
+    nearest = np.argmin(((ii - ix0) * result.grid.dx / scale) ** 2 + ((jj - j0) * result.grid.dtheta) ** 2)
+    return int(ii[nearest]), int(jj[nearest])
 
 
 def _configuration(
-    result: CagingResult, kind: str, X: tuple[float, float, float], clearance: float, stroke: float
+    result: CagingResult, kind: str, cell: tuple[int, int], clearance: float, stroke: float
 ) -> PinConfiguration:
+    """The configuration at section cell (ix, column)."""
+    assert result.section is not None and result.primary is not None
+    ix, j = cell
+    x, y = float(result.grid.xs[ix]), result.section.y0
+    theta_unwrapped = float(result.section.thetas[j])
+    theta = math.remainder(theta_unwrapped, 2 * math.pi)
+    X = (x, y, theta)
     contacts = axis_contacts(result.polygon, np.array([X]), result.pin_radius)
     dx, dy = float(contacts.dx[0]), float(contacts.dy[0])
-    x, y, theta = X
-    assert result.section is not None
+    descent = squeeze(result.polygon, X, result.grid, result.pin_radius)
     start = (dx + 2 * clearance, dy + 2 * clearance)
     origin = -(rotation(-theta) @ np.array([x, y]))
     return PinConfiguration(
@@ -135,8 +160,10 @@ def _configuration(
         pins_contact_gripper_mm=_pins(dx, dy),
         pins_start_gripper_mm=_pins(*start),
         T_object_gripper=(float(origin[0]), float(origin[1]), float(math.remainder(-theta, 2 * math.pi))),
-        margins=section_margins(result.section, x, theta),
+        margins=section_margins(result.section, x, theta_unwrapped, bool(result.section.mask[ix].all())),
         fits_stroke=max(start) <= stroke,
+        squeeze=classify_squeeze(descent, result.primary, result.grid, result.tolerance),
+        squeeze_final=descent.final,
     )
 
 
@@ -150,13 +177,13 @@ def pin_configurations(
 
     Empty when there is no caging set. ``stroke_mm``: the gripper's largest pin-centre separation.
     """
-    if not (math.isfinite(clearance_mm) and clearance_mm >= 0):
-        raise InvalidInputError(f"clearance_mm must be >= 0, got {clearance_mm!r}")
-    if not (math.isfinite(stroke_mm) and stroke_mm > 0):
-        raise InvalidInputError(f"stroke_mm must be > 0, got {stroke_mm!r}")
+    if not (math.isfinite(clearance_mm) and 0 <= clearance_mm <= MAX_LENGTH_MM):
+        raise InvalidInputError(f"clearance_mm must be in [0, {MAX_LENGTH_MM:g}], got {clearance_mm!r}")
+    if not (math.isfinite(stroke_mm) and 0 < stroke_mm <= MAX_LENGTH_MM):
+        raise InvalidInputError(f"stroke_mm must be in (0, {MAX_LENGTH_MM:g}], got {stroke_mm!r}")
     if result.primary is None or result.section is None:
         return []
-    stable = _configuration(result, "stable", result.primary.X0, clearance_mm, stroke_mm)
-    x_s, theta_s = _most_tolerant(result)
-    tolerant = _configuration(result, "tolerant", (x_s, result.section.y0, theta_s), clearance_mm, stroke_mm)
+    stable_cell = (result.primary.cell[0], len(result.section.thetas) // 2)
+    stable = _configuration(result, "stable", stable_cell, clearance_mm, stroke_mm)
+    tolerant = _configuration(result, "tolerant", _most_tolerant(result), clearance_mm, stroke_mm)
     return [stable, tolerant]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -79,8 +80,7 @@ def test_rectangle_is_grasped_across_both_sides() -> None:
 
 
 def test_hexagon_grasps_every_30_degrees_off_the_flats() -> None:
-    across = 30.0
-    r = cached_caging("golden:hexagon")
+    r = cached_caging("golden:hexagon")  # 30 mm across the flats
     assert len(r.families) == 1
     family = r.families[0]
     assert len(family.members) == 12  # 6-fold symmetry x the quarter turn: every 30 deg
@@ -90,7 +90,6 @@ def test_hexagon_grasps_every_30_degrees_off_the_flats() -> None:
         k = (math.degrees(b.X0[2]) - 15.0) / 30.0
         assert abs(k - round(k)) * 30.0 <= math.degrees(r.grid.dtheta) + 1e-9
     assert family.representative.sigma == pytest.approx(64.64, abs=r.tolerance)
-    del across
 
 
 def test_ellipse_is_grasped_at_45_degrees() -> None:
@@ -279,3 +278,55 @@ def test_adaptive_grid_stays_within_budget() -> None:
 def test_tolerance_floor_raises_the_default() -> None:
     r = caging_set(shapes.square(), grid_shape=(41, 41, 90), tolerance_floor_mm=10.0)
     assert r.tolerance == 10.0
+
+
+def test_zero_tolerance_keeps_the_section_to_the_basin() -> None:
+    default = cached_caging("golden:square")
+    strict = caging_set(shapes.square(), grid_shape=(81, 81, 180), tolerance_mm=0.0)
+    assert strict.section is not None and default.section is not None
+    # the square's basin has no ripple minima to merge: the same cells, hence the same outline
+    assert strict.primary is not None and strict.primary.volume == pytest.approx(default.families[0].volume)
+    assert strict.section.area == pytest.approx(default.section.area, rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("shape", "message"),
+    [((80, 81, 180), "odd nx, ny"), ((81, 81, 90_000), "limit of"), ((81, 80, 180), "odd nx, ny")],
+)
+def test_explicit_grids_are_checked(shape: tuple[int, int, int], message: str) -> None:
+    with pytest.raises(InvalidInputError, match=message):
+        caging_set(shapes.square(), grid_shape=shape)
+
+
+def test_theta_count_need_not_be_a_multiple_of_four() -> None:
+    r = caging_set(shapes.rectangle(), grid_shape=(41, 41, 90))
+    assert r.primary is not None
+    assert r.primary.g0 == pytest.approx(90.0)
+
+
+def test_adaptive_grid_resolves_thin_bars() -> None:
+    thin = shapes.l_shape(100.0, 3.0)
+    grid = make_grid(as_polygon(thin) - as_polygon(thin).mean(axis=0))
+    assert grid.shape[0] > 81
+    assert grid.shape[0] % 2 == 1
+
+
+@pytest.mark.parametrize(
+    ("points", "message"),
+    [
+        ([[0, 0], [1e7, 0], [0, 1e7]], "beyond"),
+        ([[0, 0], [1e-4, 0], [0, 1e-4]], "check the units"),
+        ([["0", "0"], ["10", "0"], ["0", "10"]], "pairs of numbers"),
+        ([[True, False], [False, True], [True, True]], "pairs of numbers"),
+    ],
+)
+def test_implausible_polygons_are_refused(points: list[list[Any]], message: str) -> None:
+    with pytest.raises(InvalidPolygonError, match=message):
+        caging_set(points)
+
+
+def test_vertex_limit() -> None:
+    big = shapes.disc(20.0, n=400)
+    with pytest.raises(InvalidPolygonError, match="more than the limit"):
+        as_polygon(big, max_vertices=399)
+    assert len(as_polygon(big)) == 400

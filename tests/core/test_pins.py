@@ -8,6 +8,7 @@ from shapely.geometry import Point, Polygon
 
 from app.core.caging import caging_set
 from app.core.pins import Margins, pin_configurations
+from app.core.squeeze import SqueezeOutcome
 from app.errors import InvalidInputError
 from tests import shapes
 from tests.conftest import cached_caging
@@ -82,3 +83,17 @@ def test_stroke_check_and_no_cage() -> None:
         pin_configurations(r, clearance_mm=-1)
     with pytest.raises(InvalidInputError):
         pin_configurations(r, stroke_mm=0)
+
+
+def test_a_disc_tolerates_any_orientation() -> None:
+    r = caging_set(shapes.disc(20.0, n=360), grid_shape=(41, 41, 90))
+    for pc in pin_configurations(r):
+        assert -math.pi <= pc.X[2] < math.pi
+        assert pc.margins.theta == pytest.approx(math.pi)
+
+
+@pytest.mark.parametrize("name", ["mug_top", "piston", "star5", "golden:square"])
+def test_suggested_configurations_pass_their_squeeze_check(name: str) -> None:
+    r = cached_caging(name)
+    for pc in pin_configurations(r):
+        assert pc.squeeze is SqueezeOutcome.CAGED, pc.kind

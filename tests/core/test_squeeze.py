@@ -89,10 +89,7 @@ def test_starts_outside_are_classified_by_where_they_end(name: str) -> None:
 
 
 def test_knife_escapes() -> None:
-    knife = shapes.knife()
-    r = caging_set(knife, grid_shape=(61, 61, 120))
-    centre = knife - knife.mean(axis=0)
-    del centre
+    r = caging_set(shapes.knife(), grid_shape=(61, 61, 120))
     outcomes = []
     for t in np.linspace(-0.3, 0.3, 7):
         sq = squeeze(r.polygon, (0.0, 5.0, float(t)), r.grid)
