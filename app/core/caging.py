@@ -66,13 +66,10 @@ class CageStatus(Enum):
     NO_CAGE = "no_cage"
 
 
-def _wrap(angle: float | FloatArray) -> float | FloatArray:
-    """Angle to [-pi, pi)."""
-    return (
-        (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
-        if isinstance(angle, np.ndarray)
-        else ((angle + math.pi) % (2 * math.pi) - math.pi)
-    )
+def _wrap(angle: FloatArray) -> FloatArray:
+    """Angles to [-pi, pi)."""
+    wrapped: FloatArray = (angle + math.pi) % (2 * math.pi) - math.pi
+    return wrapped
 
 
 @dataclass(frozen=True)
@@ -485,26 +482,25 @@ class CagingResult:
 # families
 
 
-def _symmetry_images(X: tuple[float, float, float], sym: Symmetry) -> list[tuple[float, float, float]]:
-    """All configurations with the same g as X by the gripper's quarter turn and the object's symmetry.
+def _symmetry_images(X: FloatArray, sym: Symmetry) -> FloatArray:
+    """All configurations with the same g as each X by the quarter turn and the object's symmetry.
 
     Quarter turn: (x, y, t) -> (-y, x, t + pi/2). Object rotation by phi: (x, y, t - phi). Mirror about
     the object axis at beta: (x, -y, -t - 2 beta) (reflect the whole scene in the gripper x-axis).
+    ``X`` (B, 3) -> (B, K, 3), K = 4 x rotation order x (2 with a mirror).
     """
+    bases = [X]
+    if sym.mirror_angle is not None:
+        bases.append(np.stack([X[:, 0], -X[:, 1], -X[:, 2] - 2 * sym.mirror_angle], axis=1))
     images = []
-    mirrors = [False, True] if sym.mirror_angle is not None else [False]
-    for mirrored in mirrors:
-        x, y, t = X
-        if mirrored:
-            assert sym.mirror_angle is not None
-            x, y, t = x, -y, -t - 2 * sym.mirror_angle
+    for base in bases:
         for m in range(sym.rotation_order):
-            tm = t - 2 * math.pi * m / sym.rotation_order
-            xq, yq = x, y
+            x, y = base[:, 0], base[:, 1]
+            t = base[:, 2] - 2 * math.pi * m / sym.rotation_order
             for q in range(4):
-                images.append((xq, yq, float(_wrap(tm + q * math.pi / 2))))
-                xq, yq = -yq, xq
-    return images
+                images.append(np.stack([x, y, _wrap(t + q * math.pi / 2)], axis=1))
+                x, y = -y, x
+    return np.stack(images, axis=1)
 
 
 def _group_families(basins: list[Basin], grid: Grid, sym: Symmetry, tolerance: float) -> list[BasinFamily]:
@@ -518,15 +514,19 @@ def _group_families(basins: list[Basin], grid: Grid, sym: Symmetry, tolerance: f
 
     # two cells of slack: a symmetric image off the grid has its grid minimum up to a cell away
     slack = 2.01 * np.array([grid.dx, grid.dy, grid.dtheta])
-    X0s = np.array([b.X0 for b in basins]).reshape(-1, 3)
+    X0s = np.array([b.X0 for b in basins], dtype=np.float64).reshape(-1, 3)
     g0s = np.array([b.g0 for b in basins])
-    for i, bi in enumerate(basins):
-        images = np.array(_symmetry_images(bi.X0, sym))  # (K, 3)
-        diff = np.abs(X0s[None, :, :] - images[:, None, :])  # (K, B, 3)
-        diff[..., 2] = np.abs(_wrap(diff[..., 2]))
-        close = (diff <= slack).all(axis=2).any(axis=0) & (np.abs(g0s - bi.g0) <= tolerance)
-        for j in np.flatnonzero(close):
-            parent[find(int(j))] = find(i)
+    images = _symmetry_images(X0s, sym)  # (B, K, 3)
+
+    def close(axis: int) -> NDArray[np.bool_]:  # (B, K, B): image k of basin i near basin j in one axis
+        d: FloatArray = images[:, :, axis, None] - X0s[None, None, :, axis]
+        within: NDArray[np.bool_] = np.abs(_wrap(d) if axis == 2 else d) <= slack[axis]
+        return within
+
+    near = close(0) & close(1) & close(2)
+    related = near.any(axis=1) & (np.abs(g0s[:, None] - g0s[None, :]) <= tolerance)
+    for i, j in zip(*np.nonzero(related), strict=True):
+        parent[find(int(j))] = find(int(i))
     groups: dict[int, list[Basin]] = {}
     for i, b in enumerate(basins):
         groups.setdefault(find(i), []).append(b)
