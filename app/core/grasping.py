@@ -38,6 +38,19 @@ __all__ = [
 ]
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _segment_crossing(
+    au: float, aw: float, bu: float, bw: float, h: float, hi: float, lo: float
+) -> tuple[float, float]:
+    """(hi, lo) widened by where segment a-b meets the line w = h (both ends when it lies on it)."""
+    if (aw - h) * (bw - h) <= 0.0:
+        if aw == bw:
+            return max(hi, au, bu), min(lo, au, bu)
+        c = au + (h - aw) * (bu - au) / (bw - aw)
+        return max(hi, c), min(lo, c)
+    return hi, lo
+
+
 @numba.njit(cache=True, nogil=True)
 def _line_extremes(
     u: NDArray[np.float64], w: NDArray[np.float64], h: float, rho: float
@@ -63,24 +76,11 @@ def _line_extremes(
             length = math.sqrt(eu * eu + ew * ew)
             nu, nw = -ew / length * rho, eu / length * rho
             for side in (-1.0, 1.0):
-                au, aw = pu + side * nu, pw + side * nw
-                bu, bw = qu + side * nu, qw + side * nw
-                if (aw - h) * (bw - h) <= 0.0:
-                    if aw == bw:
-                        hi = max(hi, au, bu)
-                        lo = min(lo, au, bu)
-                    else:
-                        c = au + (h - aw) * (bu - au) / (bw - aw)
-                        hi = max(hi, c)
-                        lo = min(lo, c)
-        elif (pw - h) * (qw - h) <= 0.0:
-            if pw == qw:
-                hi = max(hi, pu, qu)
-                lo = min(lo, pu, qu)
-            else:
-                c = pu + (h - pw) * (qu - pu) / (qw - pw)
-                hi = max(hi, c)
-                lo = min(lo, c)
+                hi, lo = _segment_crossing(
+                    pu + side * nu, pw + side * nw, qu + side * nu, qw + side * nw, h, hi, lo
+                )
+        else:
+            hi, lo = _segment_crossing(pu, pw, qu, qw, h, hi, lo)
     return hi, lo
 
 

@@ -62,6 +62,13 @@ def configurations(count: int, reach_mm: float = 50.0) -> st.SearchStrategy[Floa
 pin_radii = st.one_of(st.just(0.0), st.floats(0.1, 5.0))
 
 
+def assert_same_g(actual: FloatArray, expected: FloatArray) -> None:
+    """Same infeasible set; finite values equal to rounding (two exact evaluations of one g)."""
+    np.testing.assert_array_equal(np.isinf(actual), np.isinf(expected))
+    finite = np.isfinite(expected)
+    np.testing.assert_allclose(actual[finite], expected[finite], rtol=1e-9, atol=1e-9)
+
+
 def assert_g_equal(actual: FloatArray, expected: FloatArray, pin_radius: float) -> None:
     """Same infeasible set; finite values within the tolerance that fits the twin's geometry."""
     np.testing.assert_array_equal(np.isinf(actual), np.isinf(expected))
@@ -142,8 +149,7 @@ def test_quarter_turn_identity(polygon: FloatArray, X: FloatArray, pin_radius: f
     turned = np.stack([-X[:, 1], X[:, 0], X[:, 2] + math.pi / 2], axis=1)
     g = grasp_function(polygon, X, pin_radius)
     g_turned = grasp_function(polygon, turned, pin_radius)
-    np.testing.assert_array_equal(np.isinf(g_turned), np.isinf(g))
-    np.testing.assert_allclose(g_turned[np.isfinite(g)], g[np.isfinite(g)], rtol=1e-9, atol=1e-9)
+    assert_same_g(g_turned, g)
 
 
 @settings(max_examples=100, deadline=None)
@@ -163,8 +169,7 @@ def test_translating_the_polygon_is_absorbed_by_the_configuration(
         moved[i, :2] += rotation(theta) @ t
     g_shifted = grasp_function(polygon + t, X, pin_radius)
     g = grasp_function(polygon, moved, pin_radius)
-    np.testing.assert_array_equal(np.isinf(g_shifted), np.isinf(g))
-    np.testing.assert_allclose(g_shifted[np.isfinite(g)], g[np.isfinite(g)], rtol=1e-9, atol=1e-9)
+    assert_same_g(g_shifted, g)
 
 
 @settings(max_examples=100, deadline=None)
@@ -179,8 +184,7 @@ def test_scaling_scales_g(polygon: FloatArray, X: FloatArray, pin_radius: float,
     scaled_X = X * np.array([scale, scale, 1.0])
     g = grasp_function(polygon, X, pin_radius)
     g_scaled = grasp_function(scale * polygon, scaled_X, scale * pin_radius)
-    np.testing.assert_array_equal(np.isinf(g_scaled), np.isinf(g))
-    np.testing.assert_allclose(g_scaled[np.isfinite(g)], scale * g[np.isfinite(g)], rtol=1e-9, atol=1e-9)
+    assert_same_g(g_scaled, scale * g)
 
 
 # ---------------------------------------------------------------------------------------------------
