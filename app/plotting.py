@@ -13,12 +13,13 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
+from numpy.typing import NDArray
 
 from app.core.caging import CagingResult
-from app.core.geometry import rotation
+from app.core.geometry import FloatArray, rotation
 from app.core.pins import PinConfiguration
 
-__all__ = ["render_caging_png", "save_caging_plot"]
+__all__ = ["render_caging_png", "render_overlay_png", "save_caging_plot", "write_atomic"]
 
 _PIN_COLOURS = ("#d62728", "#2ca02c", "#d62728", "#2ca02c")  # x-pair red, y-pair green
 
@@ -143,10 +144,9 @@ def render_caging_png(result: CagingResult, pins: list[PinConfiguration], dpi: i
     return buf.getvalue()
 
 
-def save_caging_plot(result: CagingResult, pins: list[PinConfiguration], path: str | Path) -> None:
-    """Write the picture to ``path`` atomically: a reader never sees half a file."""
+def write_atomic(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a reader never sees half a file."""
     target = Path(path)
-    data = render_caging_png(result, pins)
     tmp = target.with_name(f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     # os.open with mode 0o666 honours the umask, as any new file would (mkstemp's files are private)
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
@@ -157,3 +157,26 @@ def save_caging_plot(result: CagingResult, pins: list[PinConfiguration], path: s
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def save_caging_plot(result: CagingResult, pins: list[PinConfiguration], path: str | Path) -> None:
+    write_atomic(path, render_caging_png(result, pins))
+
+
+def render_overlay_png(
+    rgb: NDArray[np.uint8], contour_px: FloatArray, bbox_px: tuple[int, int, int, int]
+) -> bytes:
+    """The photo with the silhouette's outline (green), its bounding box and centroid drawn on it."""
+    import cv2
+
+    bgr = np.ascontiguousarray(rgb[:, :, ::-1])
+    thickness = max(1, round(max(bgr.shape[:2]) / 400))
+    # sub-pixel outline: cv2 draws with 4 fractional bits
+    pts = np.round(contour_px * 16).astype(np.int32).reshape(-1, 1, 2)
+    cv2.polylines(bgr, [pts], True, (0, 255, 0), thickness, cv2.LINE_AA, shift=4)
+    x, y, w, h = bbox_px
+    cv2.rectangle(bgr, (x, y), (x + w - 1, y + h - 1), (255, 200, 0), 1)
+    ok, buf = cv2.imencode(".png", bgr)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return bytes(buf)

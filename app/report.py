@@ -11,8 +11,15 @@ from typing import Any
 from app.core.caging import Basin, BasinFamily, CagingResult, Section
 from app.core.geometry import FloatArray, polygon_area
 from app.core.pins import PinConfiguration
+from app.core.vision.pipeline import ImageSilhouette
 
-__all__ = ["caging_document", "caging_set_document", "summary_lines"]
+__all__ = [
+    "add_image_frame",
+    "caging_document",
+    "caging_set_document",
+    "silhouette_document",
+    "summary_lines",
+]
 
 Json = dict[str, Any]
 
@@ -199,3 +206,42 @@ def summary_lines(doc: Json) -> list[str]:
             )
     lines.append(f"time {doc['timings_ms']['total']:.1f} ms")
     return lines
+
+
+def silhouette_document(found: ImageSilhouette) -> Json:
+    """`cagenet segment --json`: the silhouette in mm and px, with where it came from."""
+    sil = found.silhouette
+    return {
+        "polygon_mm": _ring(sil.polygon_mm),
+        "contour_px": _ring(sil.contour_px),
+        "area_px": _r(sil.area_px, 3),
+        "area_mm2": _r(sil.area_mm2, 6),
+        "area_fraction": _r(sil.area_fraction),
+        "image_size": list(sil.image_size),
+        "bbox_px": list(sil.bbox_px),
+        "centroid_px": [_r(c, 3) for c in sil.centroid_px],
+        "alpha_rad": _r(sil.alpha_rad),
+        "mm_per_px": sil.mm_per_px,
+        "method": found.segmentation.method,
+        "frames": "polygon_mm: x = u mm_per_px, y = -v mm_per_px (image u right, v down; y up)",
+        "timings_ms": {k: round(v, 3) for k, v in found.timings_ms.items()},
+    }
+
+
+def add_image_frame(doc: Json, mm_per_px: float) -> None:
+    """Add image-pixel coordinates to the pin configurations of a caging document whose polygon came
+    from an image (input frame x = u s, y = -v s)."""
+
+    def px(points: list[list[float | None]]) -> list[list[float | None]]:
+        return [[_r(float(x) / mm_per_px, 3), _r(-float(y) / mm_per_px, 3)] for x, y in points]  # type: ignore[arg-type]
+
+    for pc in doc["pin_configurations"]:
+        pc["pins_image_px"] = {k: px(v) for k, v in pc["pins_input_mm"].items()}
+        pose = pc["gripper_pose_input"]
+        pc["gripper_pose_image_px"] = {
+            "u_px": _r(pose["x_mm"] / mm_per_px, 3),
+            "v_px": _r(-pose["y_mm"] / mm_per_px, 3),
+            # the gripper's x-axis makes this angle with the image u axis, counter-clockwise as seen
+            # with y up (clockwise on screen, where v points down)
+            "yaw_rad": pose["yaw_rad"],
+        }

@@ -1,0 +1,232 @@
+"""Image decoding with limits: the type from the content, the size from the header before decoding.
+
+A 20,000 x 20,000 PNG of a few kilobytes (a "pixel bomb") must be refused before a decoder allocates
+1.2 GB for it, so each supported format's header is read here, by hand, for its dimensions.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.errors import ImageDecodeError, ImageTooLargeError, UnsupportedImageTypeError
+
+__all__ = [
+    "DEFAULT_MAX_BYTES",
+    "DEFAULT_MAX_PIXELS",
+    "DecodedImage",
+    "ImageFormat",
+    "decode_image",
+    "read_dimensions",
+    "sniff_format",
+]
+
+DEFAULT_MAX_BYTES = 20 * 1024 * 1024
+DEFAULT_MAX_PIXELS = 40_000_000
+MIN_ALPHA_FRACTION = 0.005
+
+
+class ImageFormat(Enum):
+    PNG = "png"
+    JPEG = "jpeg"
+    BMP = "bmp"
+    TIFF = "tiff"
+
+
+@dataclass(frozen=True)
+class DecodedImage:
+    """An image as RGB uint8 (H, W, 3), with its alpha as a mask when it has a meaningful one.
+
+    ``alpha_mask`` is (H, W) bool, True where opaque, or None when the image has no alpha channel or
+    one that is opaque (or transparent) on all but 0.5 % of the pixels. ``bit_depth`` is the
+    source's (8 or 16); 16-bit data is scaled to 8 bits.
+    """
+
+    rgb: NDArray[np.uint8]
+    alpha_mask: NDArray[np.bool_] | None
+    format: ImageFormat
+    bit_depth: int
+    channels: int
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) in px."""
+        return int(self.rgb.shape[1]), int(self.rgb.shape[0])
+
+
+def sniff_format(data: bytes) -> ImageFormat:
+    """The format from the leading bytes. Raises UnsupportedImageTypeError or ImageDecodeError (empty)."""
+    if not data:
+        raise ImageDecodeError("the image is empty (0 bytes)")
+    if data.startswith(b"\x89PNG\r\n\x1a\n"):
+        return ImageFormat.PNG
+    if data.startswith(b"\xff\xd8\xff"):
+        return ImageFormat.JPEG
+    if data.startswith(b"BM"):
+        return ImageFormat.BMP
+    if data.startswith((b"II*\x00", b"MM\x00*")):
+        return ImageFormat.TIFF
+    shown = data[:8].hex(" ")
+    raise UnsupportedImageTypeError(
+        f"unsupported image type (first bytes {shown}): send PNG, JPEG, BMP or TIFF"
+    )
+
+
+def _png_dimensions(data: bytes) -> tuple[int, int]:
+    if len(data) < 24 or data[12:16] != b"IHDR":
+        raise ImageDecodeError("truncated or corrupt PNG: no IHDR header")
+    width, height = struct.unpack(">II", data[16:24])
+    return width, height
+
+
+def _jpeg_dimensions(data: bytes) -> tuple[int, int]:
+    # walk the marker segments to the first start-of-frame (SOF0..SOF15 but DHT, JPG, DAC)
+    i = 2
+    n = len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            raise ImageDecodeError(f"corrupt JPEG: no marker at byte {i}")
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # markers without a length
+            i += 2
+            continue
+        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            if i + 9 > n:
+                break
+            height, width = struct.unpack(">HH", data[i + 5 : i + 9])
+            return width, height
+        if marker == 0xD9 or length < 2:
+            break
+        i += 2 + length
+    raise ImageDecodeError("truncated or corrupt JPEG: no frame header")
+
+
+def _bmp_dimensions(data: bytes) -> tuple[int, int]:
+    if len(data) < 26:
+        raise ImageDecodeError("truncated BMP: header incomplete")
+    (header_size,) = struct.unpack("<I", data[14:18])
+    if header_size == 12:  # OS/2 BITMAPCOREHEADER
+        width, height = struct.unpack("<HH", data[18:22])
+        return width, height
+    width, height = struct.unpack("<ii", data[18:26])
+    return abs(width), abs(height)
+
+
+def _tiff_dimensions(data: bytes) -> tuple[int, int]:
+    endian = "<" if data[:2] == b"II" else ">"
+    try:
+        (offset,) = struct.unpack(endian + "I", data[4:8])
+        (count,) = struct.unpack(endian + "H", data[offset : offset + 2])
+        dims: dict[int, int] = {}
+        for k in range(count):
+            entry = data[offset + 2 + 12 * k : offset + 14 + 12 * k]
+            tag, kind, _n = struct.unpack(endian + "HHI", entry[:8])
+            if tag in (256, 257):  # ImageWidth, ImageLength: SHORT or LONG
+                fmt = "H" if kind == 3 else "I"
+                dims[tag] = struct.unpack(endian + fmt, entry[8 : 8 + struct.calcsize(fmt)])[0]
+    except struct.error:
+        raise ImageDecodeError("truncated or corrupt TIFF: first directory unreadable") from None
+    if 256 not in dims or 257 not in dims:
+        raise ImageDecodeError("corrupt TIFF: no image width or length")
+    return dims[256], dims[257]
+
+
+_DIMENSIONS = {
+    ImageFormat.PNG: _png_dimensions,
+    ImageFormat.JPEG: _jpeg_dimensions,
+    ImageFormat.BMP: _bmp_dimensions,
+    ImageFormat.TIFF: _tiff_dimensions,
+}
+
+
+def read_dimensions(data: bytes) -> tuple[ImageFormat, int, int]:
+    """(format, width, height) from the header alone."""
+    fmt = sniff_format(data)
+    width, height = _DIMENSIONS[fmt](data)
+    if width <= 0 or height <= 0:
+        raise ImageDecodeError(f"corrupt {fmt.value.upper()}: size {width} x {height}")
+    return fmt, width, height
+
+
+def _looks_complete(fmt: ImageFormat, data: bytes) -> bool:
+    """A cheap end-of-stream check: decoders fill a truncated JPEG with grey instead of failing."""
+    if fmt is ImageFormat.PNG:
+        return b"IEND" in data[-32:]
+    if fmt is ImageFormat.JPEG:
+        return b"\xff\xd9" in data[-32:]
+    if fmt is ImageFormat.BMP:
+        declared = int(struct.unpack("<I", data[2:6])[0])
+        return declared == 0 or len(data) >= declared
+    return True
+
+
+def decode_image(
+    data: bytes, *, max_bytes: int = DEFAULT_MAX_BYTES, max_pixels: int = DEFAULT_MAX_PIXELS
+) -> DecodedImage:
+    """Decode PNG, JPEG, BMP or TIFF bytes into RGB uint8 and an optional alpha mask.
+
+    Raises
+    ------
+    ImageTooLargeError
+        More than ``max_bytes`` bytes, or a header declaring more than ``max_pixels`` pixels: checked
+        before anything is decoded.
+    UnsupportedImageTypeError
+        Not one of the four formats (GIF, WebP, a text file named .png ...).
+    ImageDecodeError
+        Empty, truncated or corrupt.
+    """
+    import cv2
+
+    if len(data) > max_bytes:
+        raise ImageTooLargeError(f"the image has {len(data):,} bytes, more than the limit of {max_bytes:,}")
+    fmt, width, height = read_dimensions(data)
+    if width * height > max_pixels:
+        raise ImageTooLargeError(
+            f"the image declares {width} x {height} = {width * height:,} pixels, more than the limit of "
+            f"{max_pixels:,}"
+        )
+    if not _looks_complete(fmt, data):
+        raise ImageDecodeError(f"truncated {fmt.value.upper()}: the data ends before the image does")
+    raw = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if raw is None or raw.size == 0:
+        raise ImageDecodeError(f"corrupt {fmt.value.upper()}: the decoder could not read it")
+    if raw.shape[0] != height or raw.shape[1] != width:
+        raise ImageDecodeError(
+            f"corrupt {fmt.value.upper()}: header says {width} x {height}, "
+            f"data is {raw.shape[1]} x {raw.shape[0]}"
+        )
+    bit_depth = 16 if raw.dtype == np.uint16 else 8
+    if raw.dtype == np.uint16:
+        raw = (raw // 257).astype(np.uint8)
+    elif raw.dtype != np.uint8:
+        if raw.dtype.kind == "f":
+            raw = np.clip(raw * 255.0, 0, 255).astype(np.uint8)
+        else:
+            raise ImageDecodeError(f"unsupported {fmt.value.upper()} sample type {raw.dtype}")
+    channels = 1 if raw.ndim == 2 else int(raw.shape[2])
+    alpha: NDArray[np.bool_] | None = None
+    if channels == 1:
+        rgb = cv2.cvtColor(raw, cv2.COLOR_GRAY2RGB)
+    elif channels == 2:  # grey + alpha
+        rgb = cv2.cvtColor(np.ascontiguousarray(raw[:, :, 0]), cv2.COLOR_GRAY2RGB)
+        alpha = raw[:, :, 1] >= 128
+    elif channels == 3:
+        rgb = cv2.cvtColor(raw, cv2.COLOR_BGR2RGB)
+    elif channels == 4:
+        rgb = cv2.cvtColor(raw, cv2.COLOR_BGRA2RGB)
+        alpha = raw[:, :, 3] >= 128
+    else:
+        raise ImageDecodeError(f"unsupported {fmt.value.upper()} with {channels} channels")
+    if alpha is not None and min(alpha.mean(), 1.0 - alpha.mean()) < MIN_ALPHA_FRACTION:
+        # an (almost) opaque or transparent alpha says nothing about the object: a few stray
+        # transparent pixels are an export artefact, not a cut-out
+        alpha = None
+    return DecodedImage(np.ascontiguousarray(rgb), alpha, fmt, bit_depth, channels)

@@ -1,0 +1,511 @@
+"""Segmentation of one object from a plain background, without parameters to tune.
+
+1. Background model: a quadratic colour surface (CIELAB, per channel) fitted robustly to a band along
+   the border of the image or region of interest. A plane or quadric absorbs uneven, gradient light;
+   the reweighting drops tape, board edges and the like from the fit.
+2. Foreground: the colour distance from that surface, with luminance down-weighted (shadows change
+   mostly L), thresholded at max(Otsu, 4 x the border's noise). Polarity, when known, keeps only
+   darker or lighter pixels.
+3. Morphology (open, close), connected components, holes filled. Outcomes that are not one clean
+   object raise a distinct SegmentationError subclass.
+4. The object's edge is re-located at half its contrast (the mean of its own colour distance and the
+   background's): a blurred edge then lands where the true edge is, not at the low Otsu level.
+5. Optionally, GrabCut refines the mask from that initialisation.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import Enum
+from functools import partial
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.errors import (
+    InvalidInputError,
+    NoObjectError,
+    ObjectCutError,
+    ObjectTooSmallError,
+    SegmentationError,
+    SeveralObjectsError,
+)
+
+__all__ = ["Polarity", "Segmentation", "segment", "select_object"]
+
+BoolArray = NDArray[np.bool_]
+FloatImage = NDArray[np.float32]
+
+LUMINANCE_WEIGHT = 0.5
+MIN_OBJECT_PX = 400
+MIN_OBJECT_SIDE_PX = 12
+COMPARABLE_RATIO = 0.25
+SURFACE_FRACTION = 0.3
+LARGE_FRACTION = 0.15
+
+
+class Polarity(Enum):
+    AUTO = "auto"
+    DARK = "dark"  # the object is darker than the background
+    LIGHT = "light"
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """The object's mask in full-image pixels (H, W), holes filled, with where it came from.
+
+    ``edge_field`` and ``edge_level``: a float field whose ``edge_level`` crossing is the object's
+    outline at sub-pixel precision (the colour distance at half contrast, or a smoothed mask).
+    """
+
+    mask: BoolArray = field(repr=False)
+    bbox_px: tuple[int, int, int, int]
+    area_px: int
+    method: str
+    edge_field: FloatImage = field(repr=False)
+    edge_level: float
+    timings_ms: dict[str, float]
+
+
+def _lab(rgb: NDArray[np.uint8]) -> FloatImage:
+    import cv2
+
+    lab: FloatImage = cv2.cvtColor(rgb.astype(np.float32) / 255.0, cv2.COLOR_RGB2Lab)
+    return lab
+
+
+def _design(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
+
+
+def _weighted(delta: FloatImage) -> FloatImage:
+    """Colour distance with luminance down-weighted, from (..., 3) Lab differences."""
+    dl, da, db = delta[..., 0], delta[..., 1], delta[..., 2]
+    out: FloatImage = np.sqrt(LUMINANCE_WEIGHT * dl * dl + da * da + db * db).astype(np.float32, copy=False)
+    return out
+
+
+@dataclass(frozen=True)
+class _Surface:
+    """A robust quadratic colour model: coefficients over normalised (u, v) in [-1, 1], and noise."""
+
+    coef: NDArray[np.float64]
+    sigma: float
+
+    def evaluate(self, h: int, w: int, rows: slice = slice(None), cols: slice = slice(None)) -> FloatImage:
+        """The modelled colour (H', W', 3) on the pixels rows x cols of an h x w image."""
+        import cv2
+
+        v = np.arange(h, dtype=np.float64)[rows] / max(h - 1, 1) * 2 - 1
+        u = np.arange(w, dtype=np.float64)[cols] / max(w - 1, 1) * 2 - 1
+        # the surface is smooth: evaluate it on a coarse lattice and interpolate up
+        gv = np.linspace(v[0], v[-1], max(2, len(v) // 8))
+        gu = np.linspace(u[0], u[-1], max(2, len(u) // 8))
+        mv, mu = np.meshgrid(gv, gu, indexing="ij")
+        coarse = (_design(mu, mv) @ self.coef).astype(np.float32)
+        out: FloatImage = cv2.resize(coarse, (len(u), len(v)), interpolation=cv2.INTER_LINEAR)
+        return out
+
+
+def _fit_surface(lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp]) -> _Surface:
+    """Fit the colour at pixels (vv, uu), iteratively dropping outliers (tape, edges, objects)."""
+    h, w = lab.shape[:2]
+    step = max(1, len(uu) // 3000)
+    uu, vv = uu[::step], vv[::step]
+    un = uu / max(w - 1, 1) * 2 - 1
+    vn = vv / max(h - 1, 1) * 2 - 1
+    A = _design(un.astype(np.float64), vn.astype(np.float64))
+    samples = lab[vv, uu].astype(np.float64)
+    keep = np.ones(len(uu), dtype=bool)
+    coef: NDArray[np.float64] = np.zeros((6, 3))
+    sigma = 1.0
+    for _ in range(4):
+        Ak = A[keep]
+        # normal equations: 6 x 6, far cheaper than a general least-squares call on thousands of rows
+        coef = np.asarray(np.linalg.solve(Ak.T @ Ak + 1e-9 * np.eye(6), Ak.T @ samples[keep]), np.float64)
+        residual = _weighted((samples - A @ coef).astype(np.float32))
+        sigma = max(1.4826 * float(np.median(residual[keep])), 0.5)
+        keep = residual <= 3.0 * sigma + 1.0
+        if keep.sum() < 12:
+            keep[:] = True
+    return _Surface(coef, sigma)
+
+
+def _border_pixels(h: int, w: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    band = max(2, round(0.03 * min(h, w)))
+    vv, uu = np.mgrid[0:h, 0:w]
+    inside = (vv >= band) & (vv < h - band) & (uu >= band) & (uu < w - band)
+    return vv[~inside], uu[~inside]
+
+
+def _otsu(values: FloatImage) -> float:
+    import cv2
+
+    sample = values.ravel()[:: max(1, values.size // 50_000)]
+    top = float(np.percentile(sample, 99.9))
+    if top <= 0:
+        return 0.0
+    scaled = np.clip(values * (255.0 / top), 0, 255).astype(np.uint8)
+    level, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return float(level) / 255.0 * top
+
+
+def _fill_holes(mask: BoolArray) -> BoolArray:
+    import cv2
+
+    padded = np.pad(mask.astype(np.uint8), 1)
+    outside = padded.copy()
+    flood = np.zeros((padded.shape[0] + 2, padded.shape[1] + 2), dtype=np.uint8)
+    cv2.floodFill(outside, flood, (0, 0), 2)
+    filled: BoolArray = (outside != 2)[1:-1, 1:-1]
+    return filled
+
+
+def _bbox(mask: BoolArray) -> tuple[int, int, int, int]:
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)
+
+
+@dataclass(frozen=True)
+class _Component:
+    label: int
+    area: int
+    bbox: tuple[int, int, int, int]
+    touches_border: bool
+
+
+def _components(candidate: BoolArray) -> tuple[NDArray[np.int32], list[_Component]]:
+    import cv2
+
+    h, w = candidate.shape
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(candidate.astype(np.uint8), connectivity=8)
+    comps = []
+    for k in range(1, count):
+        x, y, cw, ch, area = (int(v) for v in stats[k])
+        comps.append(_Component(k, area, (x, y, cw, ch), x == 0 or y == 0 or x + cw == w or y + ch == h))
+    comps.sort(key=lambda c: -c.area)
+    return labels, comps
+
+
+def _largest(mask: BoolArray) -> BoolArray:
+    labels, comps = _components(mask)
+    if not comps:
+        return mask
+    return _fill_holes(labels == comps[0].label)
+
+
+@dataclass(frozen=True)
+class _Pick:
+    """What a foreground holds: the object (or why there is no clean one), and the largest support
+    surface (board, sheet) when there is one."""
+
+    obj: BoolArray | None
+    surface: BoolArray | None
+    error: SegmentationError | None = None
+
+
+def _pick(
+    candidate: BoolArray,
+    *,
+    min_object_px: int,
+    comparable_ratio: float,
+    where: str,
+    offset: tuple[int, int],
+    scale: int,
+    ignore: BoolArray | None = None,
+) -> _Pick:
+    """The one object among the foreground's components, at ``scale`` px per working pixel.
+
+    A component touching the border with more than 30 % of the area (holes filled) is a support surface,
+    not an object; components meeting ``ignore`` (a surface's own edge) are surface features.
+    """
+    h, w = candidate.shape
+    labels, comps = _components(candidate)
+    noise = max(4, int(2e-4 * h * w))
+    surface: BoolArray | None = None
+    objects: list[_Component] = []
+    for c in comps:
+        if c.area < noise:
+            continue
+        region = labels == c.label
+        if ignore is not None and (region & ignore).any():
+            continue
+        if c.touches_border and _fill_holes(region).sum() > SURFACE_FRACTION * h * w:
+            if surface is None:
+                surface = region
+            continue
+        objects.append(c)
+    if not objects:
+        return _Pick(None, surface)
+
+    def full_px(b: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+        return b[0] * scale + offset[0], b[1] * scale + offset[1], b[2] * scale, b[3] * scale
+
+    main = objects[0]
+    rivals = [c for c in objects[1:] if c.area >= comparable_ratio * main.area]
+    if rivals:
+        boxes = [full_px(c.bbox) for c in [main, *rivals]]
+        return _Pick(
+            None,
+            surface,
+            SeveralObjectsError(
+                f"{len(boxes)} comparable objects in the {where} (bounding boxes x, y, w, h px: "
+                + ", ".join(str(b) for b in boxes)
+                + "): give a region of interest around one",
+                boxes,
+            ),
+        )
+    if main.touches_border:
+        return _Pick(
+            None,
+            surface,
+            ObjectCutError(
+                f"the object touches the {where} border (bounding box {full_px(main.bbox)} px): its "
+                "outline is incomplete; move the camera or widen the region of interest"
+            ),
+        )
+    _, _, cw, ch = full_px(main.bbox)
+    area = main.area * scale * scale
+    if area < min_object_px or min(cw, ch) < MIN_OBJECT_SIDE_PX:
+        return _Pick(
+            None,
+            surface,
+            ObjectTooSmallError(
+                f"the object covers {area} px ({cw} x {ch}), fewer than {min_object_px} px or "
+                f"{MIN_OBJECT_SIDE_PX} px across: too small for a trustworthy contour; move the camera closer"
+            ),
+        )
+    return _Pick(_fill_holes(labels == main.label), surface)
+
+
+def select_object(
+    candidate: BoolArray,
+    *,
+    min_object_px: int = MIN_OBJECT_PX,
+    comparable_ratio: float = COMPARABLE_RATIO,
+    where: str = "image",
+    offset: tuple[int, int] = (0, 0),
+) -> BoolArray:
+    """The one object in a binary foreground (a supplied mask): its component, holes filled.
+
+    Raises NoObjectError, SeveralObjectsError (a second component at least ``comparable_ratio`` of the
+    first), ObjectCutError (it touches the ``where`` border) or ObjectTooSmallError.
+    """
+    pick = _pick(
+        candidate,
+        min_object_px=min_object_px,
+        comparable_ratio=comparable_ratio,
+        where=where,
+        offset=offset,
+        scale=1,
+    )
+    if pick.obj is None:
+        raise NoObjectError(f"no object found in the {where}")
+    return pick.obj
+
+
+def _grabcut(rgb: NDArray[np.uint8], mask: BoolArray, iterations: int = 3) -> BoolArray:
+    import cv2
+
+    h, w = mask.shape
+    x, y, bw, bh = _bbox(mask)
+    margin = max(8, int(0.15 * max(bw, bh)))
+    x0, y0 = max(0, x - margin), max(0, y - margin)
+    x1, y1 = min(w, x + bw + margin), min(h, y + bh + margin)
+    crop = mask[y0:y1, x0:x1].astype(np.uint8)
+    k = max(3, int(0.02 * max(bw, bh)) | 1)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    sure_fg = cv2.erode(crop, kernel)
+    maybe = cv2.dilate(crop, kernel)
+    gc = np.full(crop.shape, cv2.GC_BGD, dtype=np.uint8)
+    gc[maybe > 0] = cv2.GC_PR_BGD
+    gc[crop > 0] = cv2.GC_PR_FGD
+    gc[sure_fg > 0] = cv2.GC_FGD
+    bgd, fgd = np.zeros((1, 65)), np.zeros((1, 65))
+    image = np.ascontiguousarray(rgb[y0:y1, x0:x1, ::-1])
+    cv2.grabCut(image, gc, None, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
+    refined = np.zeros_like(mask)
+    refined[y0:y1, x0:x1] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    return refined
+
+
+def _mask_field(mask: BoolArray) -> tuple[FloatImage, float]:
+    import cv2
+
+    field_: FloatImage = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 0.8)
+    return field_, 0.5
+
+
+def _check_roi(roi: tuple[int, int, int, int] | None, w: int, h: int) -> tuple[int, int, int, int]:
+    if roi is None:
+        return 0, 0, w, h
+    x, y, rw, rh = (int(v) for v in roi)
+    if rw <= 0 or rh <= 0 or x < 0 or y < 0 or x + rw > w or y + rh > h:
+        raise InvalidInputError(f"roi (x, y, w, h) = {tuple(roi)} px must lie inside the {w} x {h} image")
+    return x, y, rw, rh
+
+
+def _distance(lab: FloatImage, model: FloatImage, polarity: Polarity) -> FloatImage:
+    delta = lab - model
+    if polarity is not Polarity.AUTO:
+        # keep only the known direction of the luminance change
+        sign = -1.0 if polarity is Polarity.DARK else 1.0
+        delta[..., 0] = np.maximum(sign * delta[..., 0], 0.0)
+    return _weighted(delta)
+
+
+def _clean(raw: BoolArray, k: int) -> BoolArray:
+    import cv2
+
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    opened = cv2.morphologyEx(raw.astype(np.uint8), cv2.MORPH_OPEN, kernel)
+    closed: BoolArray = cv2.morphologyEx(opened, cv2.MORPH_CLOSE, kernel) > 0
+    return closed
+
+
+def segment(
+    rgb: NDArray[np.uint8],
+    *,
+    roi: tuple[int, int, int, int] | None = None,
+    mask: BoolArray | None = None,
+    polarity: Polarity = Polarity.AUTO,
+    grabcut: bool = False,
+    min_object_px: int = MIN_OBJECT_PX,
+    comparable_ratio: float = COMPARABLE_RATIO,
+) -> Segmentation:
+    """Segment the one object of an image.
+
+    Parameters
+    ----------
+    rgb : (H, W, 3) uint8
+    roi : (x, y, w, h) px or None
+        Look only inside this rectangle; its border then counts as the image border.
+    mask : (H, W) bool or None
+        A supplied object mask (or an alpha channel): segmentation is skipped, the checks are not.
+    polarity : Polarity
+        DARK or LIGHT when the object is known to be darker or lighter than the background.
+    grabcut : bool
+        Refine the mask with GrabCut (slower; see bench/bench_vision.py).
+
+    The object is found at a working resolution of at most 400 px (a 640 x 480 frame is halved) and its
+    edge then re-located at full resolution in a band around it. When the frame's border shows another
+    surface than the one the object lies on (a table around a board), the board is found as the large
+    foreground region touching the border, and the search repeats inside it with the board's colour as
+    the background; features touching the board's edge (markers, the board's side) are ignored.
+    """
+    import cv2
+
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise InvalidInputError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+    h, w = rgb.shape[:2]
+    x, y, rw, rh = _check_roi(roi, w, h)
+    where = "region of interest" if roi is not None else "image"
+    view = rgb[y : y + rh, x : x + rw]
+
+    if mask is not None:
+        if mask.shape != (h, w):
+            got = f"{mask.shape[1]} x {mask.shape[0]}"
+            raise InvalidInputError(f"mask must be {w} x {h} like the image, got {got}")
+        obj = select_object(
+            np.asarray(mask, bool)[y : y + rh, x : x + rw],
+            min_object_px=min_object_px,
+            comparable_ratio=comparable_ratio,
+            where=where,
+            offset=(x, y),
+        )
+        edge, level = _mask_field(obj)
+        method = "supplied mask"
+        timings["select"] = 1e3 * (time.perf_counter() - t0)
+    else:
+        f = max(1, -(-max(rw, rh) // 400))
+        small = view if f == 1 else cv2.resize(view, (rw // f, rh // f), interpolation=cv2.INTER_AREA)
+        hs, ws = small.shape[:2]
+        lab_s = _lab(small)
+        model = _fit_surface(lab_s, *_border_pixels(hs, ws))
+        dist_s = _distance(lab_s, model.evaluate(hs, ws), polarity)
+        threshold = max(_otsu(dist_s), 4.0 * model.sigma, 2.0)
+        k = 3
+        pick_in = partial(
+            _pick, min_object_px=min_object_px, comparable_ratio=comparable_ratio, offset=(x, y), scale=f
+        )
+        first = pick_in(_clean(dist_s > threshold, k), where=where)
+
+        def on_surface(surface: BoolArray) -> tuple[_Pick, _Surface, float]:
+            """Search again inside a support surface, with the surface's own colour as background."""
+            board = _fill_holes(surface)
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+            inner = cv2.erode(board.astype(np.uint8), kernel, iterations=2) > 0
+            own = surface & inner
+            if own.sum() < 12:
+                return _Pick(None, None), model, threshold
+            board_model = _fit_surface(lab_s, *np.nonzero(own))
+            dist = _distance(lab_s, board_model.evaluate(hs, ws), polarity)
+            level = max(_otsu(dist[inner]), 4.0 * board_model.sigma, 2.0)
+            edge_of_board = cv2.dilate((~inner).astype(np.uint8), kernel) > 0
+            found = pick_in(_clean((dist > level) & inner, k), where="support surface", ignore=edge_of_board)
+            return found, board_model, level
+
+        pick, method = first, "colour distance"
+        # an object lies on its support: a board the border model sees as foreground is searched first,
+        # and so is a found "object" too large to be one (a board that does not reach the border)
+        boards = [
+            b for b in (first.surface, first.obj) if b is not None and b.sum() > LARGE_FRACTION * hs * ws
+        ]
+        for board in boards:
+            inner_pick, inner_model, inner_level = on_surface(board)
+            if inner_pick.obj is not None or (inner_pick.error is not None and board is first.surface):
+                pick, model, threshold = inner_pick, inner_model, inner_level
+                method = "colour distance on the support surface"
+                break
+        if pick.error is not None:
+            raise pick.error
+        if pick.obj is None:
+            raise NoObjectError(f"no object found in the {where}: nothing stands out from the background")
+        timings["detect"] = 1e3 * (time.perf_counter() - t0)
+
+        # full resolution, in a band around the object: the edge at half contrast
+        t1 = time.perf_counter()
+        bx, by, bw, bh = _bbox(pick.obj)
+        pad = 4
+        r0, r1 = max(0, (by - pad) * f), min(rh, (by + bh + pad) * f)
+        c0, c1 = max(0, (bx - pad) * f), min(rw, (bx + bw + pad) * f)
+        lab_c = _lab(np.ascontiguousarray(view[r0:r1, c0:c1]))
+        dist_c = _distance(lab_c, model.evaluate(rh, rw, slice(r0, r1), slice(c0, c1)), polarity)
+        coarse = pick.obj.astype(np.uint8)
+        if f > 1:
+            coarse = cv2.resize(coarse, (ws * f, hs * f), interpolation=cv2.INTER_NEAREST)
+        obj_c = np.zeros((r1 - r0, c1 - c0), dtype=bool)
+        part = coarse[r0:r1, c0:c1] > 0
+        obj_c[: part.shape[0], : part.shape[1]] = part
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+        core = cv2.erode(obj_c.astype(np.uint8), kernel, iterations=1 + f) > 0
+        inside = float(np.median(dist_c[core])) if core.any() else float(np.median(dist_c[obj_c]))
+        level = max(threshold, 0.5 * inside)
+        band = cv2.dilate(obj_c.astype(np.uint8), kernel, iterations=2 + f) > 0
+        relocated = _largest(_fill_holes((dist_c > level) & band) | core)
+        near = band & ~core
+        edge_c = np.where(near, dist_c, np.where(relocated, 2 * level + 1, 0)).astype(np.float32)
+        edge_c[~band] = 0.0
+        obj = np.zeros((rh, rw), dtype=bool)
+        obj[r0:r1, c0:c1] = relocated
+        edge = np.zeros((rh, rw), dtype=np.float32)
+        edge[r0:r1, c0:c1] = edge_c
+        timings["edge"] = 1e3 * (time.perf_counter() - t1)
+        if grabcut:
+            t1 = time.perf_counter()
+            obj = select_object(_grabcut(view, obj), min_object_px=min_object_px, where=where, offset=(x, y))
+            edge, level = _mask_field(obj)
+            method += " + GrabCut"
+            timings["grabcut"] = 1e3 * (time.perf_counter() - t1)
+
+    full = np.zeros((h, w), dtype=bool)
+    full[y : y + rh, x : x + rw] = obj
+    full_edge = np.zeros((h, w), dtype=np.float32)
+    full_edge[y : y + rh, x : x + rw] = edge
+    bx, by, bw, bh = _bbox(full)
+    timings["total"] = 1e3 * (time.perf_counter() - t0)
+    return Segmentation(full, (bx, by, bw, bh), int(full.sum()), method, full_edge, float(level), timings)
