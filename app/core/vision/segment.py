@@ -117,10 +117,13 @@ def _fit_surface(lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp]) ->
     vn = vv / max(h - 1, 1) * 2 - 1
     A = _design(un.astype(np.float64), vn.astype(np.float64))
     samples = lab[vv, uu].astype(np.float64)
-    keep = np.ones(len(uu), dtype=bool)
+    # start from the half of the samples nearest the median colour: the fit then locks onto the dominant
+    # surface even when an object or a second surface covers much of the band
+    spread = _weighted((samples - np.median(samples, axis=0)).astype(np.float32))
+    keep = spread <= np.median(spread)
     coef: NDArray[np.float64] = np.zeros((6, 3))
     sigma = 1.0
-    for _ in range(4):
+    for _ in range(5):
         Ak = A[keep]
         # normal equations: 6 x 6, far cheaper than a general least-squares call on thousands of rows
         coef = np.asarray(np.linalg.solve(Ak.T @ Ak + 1e-9 * np.eye(6), Ak.T @ samples[keep]), np.float64)
@@ -348,12 +351,15 @@ def _check_roi(roi: tuple[int, int, int, int] | None, w: int, h: int) -> tuple[i
 
 
 def _distance(lab: FloatImage, model: FloatImage, polarity: Polarity) -> FloatImage:
+    """Colour distance from the background model; with a known polarity, pixels changed the other way
+    (lighter than the background when the object is dark) count as background whatever their hue."""
     delta = lab - model
-    if polarity is not Polarity.AUTO:
-        # keep only the known direction of the luminance change
-        sign = -1.0 if polarity is Polarity.DARK else 1.0
-        delta[..., 0] = np.maximum(sign * delta[..., 0], 0.0)
-    return _weighted(delta)
+    distance = _weighted(delta)
+    if polarity is Polarity.DARK:
+        distance[delta[..., 0] >= 0] = 0.0
+    elif polarity is Polarity.LIGHT:
+        distance[delta[..., 0] <= 0] = 0.0
+    return distance
 
 
 def _clean(raw: BoolArray, k: int) -> BoolArray:
