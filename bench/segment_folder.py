@@ -37,14 +37,16 @@ def tile_for(path: Path, grabcut: bool) -> tuple[np.ndarray, str]:
     try:
         seg = segment(image.rgb, polarity=Polarity.AUTO, grabcut=grabcut)
         sil = silhouette(seg)
-        status = f"ok {seg.method}, {sil.area_fraction:.1%} of frame, {1e3 * (time.perf_counter() - started):.0f} ms"
+        elapsed = 1e3 * (time.perf_counter() - started)
+        status = f"ok {seg.method}, {sil.area_fraction:.1%} of frame, {elapsed:.0f} ms"
         cv2.polylines(bgr, [np.round(sil.contour_px).astype(np.int32)], True, (0, 255, 0), 2)
         x, y, w, h = seg.bbox_px
         cv2.rectangle(bgr, (x, y), (x + w, y + h), (255, 200, 0), 1)
     except CagenetError as exc:
         status = f"{type(exc).__name__}: {exc}"
     scale = min(TILE[0] / bgr.shape[1], TILE[1] / bgr.shape[0])
-    small = cv2.resize(bgr, (int(bgr.shape[1] * scale), int(bgr.shape[0] * scale)), interpolation=cv2.INTER_AREA)
+    fitted = (int(bgr.shape[1] * scale), int(bgr.shape[0] * scale))
+    small = cv2.resize(bgr, fitted, interpolation=cv2.INTER_AREA)
     canvas = np.zeros((TILE[1], TILE[0], 3), np.uint8)
     canvas[: small.shape[0], : small.shape[1]] = small
     return canvas, status
@@ -70,8 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         colour = (0, 255, 0) if ok else (0, 0, 255)
         cv2.putText(tile, path.name[:34], (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 255, 255), 1)
         for k, start in enumerate(range(0, min(len(status), 150), 50)):
-            cv2.putText(tile, status[start : start + 50], (4, TILE[1] - 34 + 13 * k), cv2.FONT_HERSHEY_SIMPLEX,
-                        0.36, colour, 1)
+            at = (4, TILE[1] - 34 + 13 * k)
+            cv2.putText(tile, status[start : start + 50], at, cv2.FONT_HERSHEY_SIMPLEX, 0.36, colour, 1)
         tiles.append(tile)
         print(f"{path.relative_to(args.folder)}: {status}")
     while len(tiles) % args.columns:

@@ -35,7 +35,8 @@ def scene(
     rgb = np.clip(bg + np.random.default_rng(1).normal(0, 2, bg.shape), 0, 255).astype(np.uint8)
     for p in polygons:
         cv2.fillPoly(rgb, [np.round(p * 16).astype(np.int32)], colour, cv2.LINE_AA, shift=4)
-    return cv2.GaussianBlur(rgb, (0, 0), 0.8)
+    blurred: np.ndarray = cv2.GaussianBlur(rgb, (0, 0), 0.8)
+    return blurred
 
 
 def truth(polygons: list[np.ndarray], size: tuple[int, int] = (640, 480)) -> np.ndarray:
@@ -130,7 +131,7 @@ def test_supplied_mask_and_alpha_skip_segmentation() -> None:
     m = truth([RECT])
     assert iou(segment(rgb, mask=m).mask, m) == 1.0
     rgba = np.dstack([rgb, np.where(m, 255, 0).astype(np.uint8)])
-    ok, png = cv2.imencode(".png", rgba)
+    _, png = cv2.imencode(".png", rgba)
     found = image_silhouette(bytes(png))
     assert found.segmentation.method == "supplied mask"
     assert iou(found.segmentation.mask, m) == 1.0
