@@ -262,7 +262,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # usage errors and --help: the exit code, also when called in-process
+        return int(exc.code or 0)
     try:
         code: int = args.run(args)
     except CagenetError as exc:

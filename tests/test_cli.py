@@ -123,3 +123,91 @@ def test_console_script_is_installed(tmp_path: Path) -> None:
         check=True,
     )
     assert json.loads(out.stdout)["caging_set"]["analytic"]["status"] == "caged"
+
+
+# --- images --------------------------------------------------------------------------------------------
+
+
+def photo(tmp_path: Path, name: str = "object.png", ext: str = ".png") -> Path:
+    """A dark L-shaped part on a lit background, 640 x 480."""
+    import cv2
+    import numpy as np
+
+    yy, xx = np.mgrid[0:480, 0:640]
+    rgb = np.stack([210 - 25 * xx / 640, 205 - 15 * yy / 480, 195 + 0 * xx], axis=-1).astype(np.uint8)
+    part = np.array([[220, 140], [400, 140], [400, 200], [290, 200], [290, 330], [220, 330]], np.int32)
+    cv2.fillPoly(rgb, [part], (40, 50, 70))
+    path = tmp_path / name
+    _, buf = cv2.imencode(ext, cv2.GaussianBlur(rgb, (0, 0), 1.0)[:, :, ::-1])
+    path.write_bytes(bytes(buf))
+    return path
+
+
+def test_segment_json_has_the_contract_keys(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    plot = tmp_path / "overlay.png"
+    path = photo(tmp_path, "part.jpg", ".jpg")  # by content: a JPEG
+    assert main(["segment", str(path), "--mm-per-px", "0.5", "--json", "--plot", str(plot)]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    keys = {
+        "polygon_mm",
+        "contour_px",
+        "area_px",
+        "area_mm2",
+        "area_fraction",
+        "image_size",
+        "bbox_px",
+        "centroid_px",
+        "alpha_rad",
+        "timings_ms",
+    }
+    assert keys <= set(doc)
+    true_area = 180 * 60 + 70 * 130  # px, the L's two bars
+    assert doc["area_px"] == pytest.approx(true_area, rel=0.03)
+    assert doc["area_mm2"] == pytest.approx(doc["area_px"] * 0.25, rel=1e-6)
+    assert doc["image_size"] == [640, 480]
+    assert doc["bbox_px"][:2] == pytest.approx([220, 140], abs=2)
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cage_accepts_an_image(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = photo(tmp_path)
+    assert main(["cage", str(path), "--mm-per-px", "0.25", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["caging_set"]["analytic"]["status"] == "caged"
+    assert doc["object"]["image"]["image_size"] == [640, 480]
+    assert {"image_decode", "image_segment", "image_contour", "pins"} <= set(doc["timings_ms"])
+    pc = doc["pin_configurations"][0]
+    # the pins in image px are the pins in mm scaled and flipped: x = u s, y = -v s
+    for (u, v), (x, y) in zip(pc["pins_image_px"]["contact"], pc["pins_input_mm"]["contact"], strict=True):
+        assert (u * 0.25, -v * 0.25) == pytest.approx((x, y), abs=1e-3)
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        (b"", "not JSON"),
+        (b"hello, this is not a png\n", "not JSON"),
+        (b"\x89PNG\r\n\x1a\n" + b"\x00" * 10, "truncated or corrupt PNG"),
+        (b"GIF89a" + b"\x00" * 20, "not JSON"),
+    ],
+)
+def test_bad_images_exit_2(
+    tmp_path: Path, content: bytes, expected: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "object.png"  # the name says PNG; the content decides
+    path.write_bytes(content)
+    assert main(["segment", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "cagenet: error:" in err[0]
+    assert main(["cage", str(path), "--mm-per-px", "1"]) == 2
+    assert expected in capsys.readouterr().err
+
+
+def test_segment_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = photo(tmp_path)
+    assert main(["segment", str(path), "--roi", "300", "100", "200", "200"]) == 2  # cuts the part
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "region of interest border" in err[0]
+    assert main(["segment", str(path), "--mm-per-px", "0"]) == 2
