@@ -113,10 +113,20 @@ def _bmp_dimensions(data: bytes) -> tuple[int, int]:
     if len(data) < 26:
         raise ImageDecodeError("truncated BMP: header incomplete")
     (header_size,) = struct.unpack("<I", data[14:18])
+    if header_size not in (12, 40, 52, 56, 64, 108, 124):
+        raise UnsupportedImageTypeError(
+            f"unsupported image type: starts with 'BM' but has no bitmap header (size {header_size})"
+        )
     if header_size == 12:  # OS/2 BITMAPCOREHEADER
-        width, height = struct.unpack("<HH", data[18:22])
-        return width, height
-    width, height = struct.unpack("<ii", data[18:26])
+        width, height, planes = struct.unpack("<HHH", data[18:24])
+    else:
+        if len(data) < 28:
+            raise ImageDecodeError("truncated BMP: header incomplete")
+        width, height, planes = struct.unpack("<iiH", data[18:28])
+    if planes != 1:
+        raise UnsupportedImageTypeError(
+            "unsupported image type: starts with 'BM' but is no bitmap (planes != 1)"
+        )
     return abs(width), abs(height)
 
 
@@ -158,10 +168,11 @@ def read_dimensions(data: bytes) -> tuple[ImageFormat, int, int]:
 
 def _looks_complete(fmt: ImageFormat, data: bytes) -> bool:
     """A cheap end-of-stream check: decoders fill a truncated JPEG with grey instead of failing."""
+    # anywhere after the header, not only at the very end: cameras and phones append trailers
     if fmt is ImageFormat.PNG:
-        return b"IEND" in data[-32:]
+        return data.rfind(b"IEND") > 8
     if fmt is ImageFormat.JPEG:
-        return b"\xff\xd9" in data[-32:]
+        return data.rfind(b"\xff\xd9") > 2
     if fmt is ImageFormat.BMP:
         declared = int(struct.unpack("<I", data[2:6])[0])
         return declared == 0 or len(data) >= declared
@@ -195,7 +206,10 @@ def decode_image(
         )
     if not _looks_complete(fmt, data):
         raise ImageDecodeError(f"truncated {fmt.value.upper()}: the data ends before the image does")
-    raw = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    # old OS/2 bitmaps (12-byte header) come back grey with UNCHANGED; they have no alpha to keep
+    os2 = fmt is ImageFormat.BMP and data[14:18] == b"\x0c\x00\x00\x00"
+    flags = cv2.IMREAD_COLOR if os2 else cv2.IMREAD_UNCHANGED
+    raw = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
     if raw is None or raw.size == 0:
         raise ImageDecodeError(f"corrupt {fmt.value.upper()}: the decoder could not read it")
     if raw.shape[0] != height or raw.shape[1] != width:
@@ -203,14 +217,14 @@ def decode_image(
             f"corrupt {fmt.value.upper()}: header says {width} x {height}, "
             f"data is {raw.shape[1]} x {raw.shape[0]}"
         )
-    bit_depth = 16 if raw.dtype == np.uint16 else 8
+    bit_depth = 8 * raw.dtype.itemsize
     if raw.dtype == np.uint16:
-        raw = (raw // 257).astype(np.uint8)
+        raw = ((raw.astype(np.uint32) + 128) // 257).astype(np.uint8)
+    elif raw.dtype.kind == "f":
+        # float TIFF: values in [0, 1]; NaN (no data) becomes 0
+        raw = np.clip(np.nan_to_num(raw, nan=0.0) * 255.0 + 0.5, 0, 255).astype(np.uint8)
     elif raw.dtype != np.uint8:
-        if raw.dtype.kind == "f":
-            raw = np.clip(raw * 255.0, 0, 255).astype(np.uint8)
-        else:
-            raise ImageDecodeError(f"unsupported {fmt.value.upper()} sample type {raw.dtype}")
+        raise ImageDecodeError(f"unsupported {fmt.value.upper()} sample type {raw.dtype}")
     channels = 1 if raw.ndim == 2 else int(raw.shape[2])
     alpha: NDArray[np.bool_] | None = None
     if channels == 1:

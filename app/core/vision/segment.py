@@ -43,6 +43,7 @@ MIN_OBJECT_SIDE_PX = 12
 COMPARABLE_RATIO = 0.25
 SURFACE_FRACTION = 0.3
 LARGE_FRACTION = 0.15
+DETECTION_BLUR_PX = 1.0
 
 
 class Polarity(Enum):
@@ -80,7 +81,11 @@ def _design(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float6
 
 
 def _weighted(delta: FloatImage) -> FloatImage:
-    """Colour distance with luminance down-weighted, from (..., 3) Lab differences."""
+    """Colour distance with luminance down-weighted, from (..., 3) Lab differences.
+
+    (A lower weight for darkening only, against cast shadows, was measured: it lost dark objects on
+    the real photos and gained nothing on the synthetic shadow cases; docs/method.md.)
+    """
     dl, da, db = delta[..., 0], delta[..., 1], delta[..., 2]
     out: FloatImage = np.sqrt(LUMINANCE_WEIGHT * dl * dl + da * da + db * db).astype(np.float32, copy=False)
     return out
@@ -128,6 +133,9 @@ def _fit_surface(lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp]) ->
         # normal equations: 6 x 6, far cheaper than a general least-squares call on thousands of rows
         coef = np.asarray(np.linalg.solve(Ak.T @ Ak + 1e-9 * np.eye(6), Ak.T @ samples[keep]), np.float64)
         residual = _weighted((samples - A @ coef).astype(np.float32))
+        # a robust scale of the residual norm: for Gaussian noise it is about 2.3 per-channel sigmas
+        # (the median of a 3-channel norm is 1.54 sigma); the true per-channel value was tried and
+        # measured no better (docs/method.md), so the thresholds below keep this scale
         sigma = max(1.4826 * float(np.median(residual[keep])), 0.5)
         keep = residual <= 3.0 * sigma + 1.0
         if keep.sum() < 12:
@@ -227,18 +235,19 @@ def _pick(
     h, w = candidate.shape
     labels, comps = _components(candidate)
     noise = max(4, int(2e-4 * h * w))
+    # labels meeting the surface's edge, found once rather than per component
+    ignored = set(np.unique(labels[ignore]).tolist()) if ignore is not None else set()
     surface: BoolArray | None = None
     objects: list[_Component] = []
     for c in comps:
-        if c.area < noise:
+        if c.area < noise or c.label in ignored:
             continue
-        region = labels == c.label
-        if ignore is not None and (region & ignore).any():
-            continue
-        if c.touches_border and _fill_holes(region).sum() > SURFACE_FRACTION * h * w:
-            if surface is None:
-                surface = region
-            continue
+        if c.touches_border and c.bbox[2] * c.bbox[3] > SURFACE_FRACTION * h * w:
+            region = labels == c.label
+            if _fill_holes(region).sum() > SURFACE_FRACTION * h * w:
+                if surface is None:
+                    surface = region
+                continue
         objects.append(c)
     if not objects:
         return _Pick(None, surface)
@@ -430,7 +439,9 @@ def segment(
         f = max(1, -(-max(rw, rh) // 400))
         small = view if f == 1 else cv2.resize(view, (rw // f, rh // f), interpolation=cv2.INTER_AREA)
         hs, ws = small.shape[:2]
-        lab_s = _lab(small)
+        # detection on a lightly smoothed image: pixel noise averages out before the threshold, which
+        # can then sit at 4 sigma of the smoothed noise instead of the raw one
+        lab_s = cv2.GaussianBlur(_lab(small), (0, 0), DETECTION_BLUR_PX)
         model = _fit_surface(lab_s, *_border_pixels(hs, ws))
         dist_s = _distance(lab_s, model.evaluate(hs, ws), polarity)
         threshold = max(_otsu(dist_s), 4.0 * model.sigma, 2.0)
