@@ -18,7 +18,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from enum import Enum
-from functools import partial
+from functools import lru_cache, partial
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +44,7 @@ COMPARABLE_RATIO = 0.25
 SURFACE_FRACTION = 0.3
 LARGE_FRACTION = 0.15
 DETECTION_BLUR_PX = 1.0
+WORKING_SIDE_PX = 400
 
 
 class Polarity(Enum):
@@ -116,7 +117,7 @@ class _Surface:
 def _fit_surface(lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp]) -> _Surface:
     """Fit the colour at pixels (vv, uu), iteratively dropping outliers (tape, edges, objects)."""
     h, w = lab.shape[:2]
-    step = max(1, len(uu) // 3000)
+    step = max(1, len(uu) // 2000)
     uu, vv = uu[::step], vv[::step]
     un = uu / max(w - 1, 1) * 2 - 1
     vn = vv / max(h - 1, 1) * 2 - 1
@@ -143,11 +144,18 @@ def _fit_surface(lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp]) ->
     return _Surface(coef, sigma)
 
 
+@lru_cache(maxsize=16)
 def _border_pixels(h: int, w: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """(rows, cols) of the band along the border (3 % of the smaller side), cached per image size."""
     band = max(2, round(0.03 * min(h, w)))
-    vv, uu = np.mgrid[0:h, 0:w]
-    inside = (vv >= band) & (vv < h - band) & (uu >= band) & (uu < w - band)
-    return vv[~inside], uu[~inside]
+    rows = np.r_[0:band, h - band : h]
+    cols = np.r_[0:band, w - band : w]
+    inner_rows = np.arange(band, h - band)
+    vv = np.concatenate([np.repeat(rows, w), np.repeat(inner_rows, len(cols))])
+    uu = np.concatenate([np.tile(np.arange(w), len(rows)), np.tile(cols, len(inner_rows))])
+    vv.setflags(write=False)
+    uu.setflags(write=False)
+    return vv, uu
 
 
 def _otsu(values: FloatImage) -> float:
@@ -436,7 +444,7 @@ def segment(
         method = "supplied mask"
         timings["select"] = 1e3 * (time.perf_counter() - t0)
     else:
-        f = max(1, -(-max(rw, rh) // 400))
+        f = max(1, -(-max(rw, rh) // WORKING_SIDE_PX))
         small = view if f == 1 else cv2.resize(view, (rw // f, rh // f), interpolation=cv2.INTER_AREA)
         hs, ws = small.shape[:2]
         # detection on a lightly smoothed image: pixel noise averages out before the threshold, which
@@ -487,7 +495,7 @@ def segment(
         # full resolution, in a band around the object: the edge at half contrast
         t1 = time.perf_counter()
         bx, by, bw, bh = _bbox(pick.obj)
-        pad = 4
+        pad = 4 + 3 * f
         r0, r1 = max(0, (by - pad) * f), min(rh, (by + bh + pad) * f)
         c0, c1 = max(0, (bx - pad) * f), min(rw, (bx + bw + pad) * f)
         lab_c = _lab(np.ascontiguousarray(view[r0:r1, c0:c1]))
@@ -502,11 +510,20 @@ def segment(
         core = cv2.erode(obj_c.astype(np.uint8), kernel, iterations=1 + f) > 0
         inside = float(np.median(dist_c[core])) if core.any() else float(np.median(dist_c[obj_c]))
         level = max(threshold, 0.5 * inside)
-        band = cv2.dilate(obj_c.astype(np.uint8), kernel, iterations=2 + f) > 0
-        relocated = _largest(_fill_holes((dist_c > level) & band) | core)
-        near = band & ~core
+        # hysteresis: what clears the half-contrast level and connects to the core, within reach of the
+        # coarse mask; thin parts (spikes, handles) the coarse detection cut off grow back this way
+        band = cv2.dilate(obj_c.astype(np.uint8), kernel, iterations=2 + 3 * f) > 0
+        _, labels = cv2.connectedComponents(
+            ((dist_c > level) & band | core).astype(np.uint8), connectivity=8
+        )
+        attached = np.unique(labels[core])
+        relocated = _fill_holes(np.isin(labels, attached[attached > 0]))
+        if not relocated.any():
+            relocated = core
+        near = (cv2.dilate(relocated.astype(np.uint8), kernel, iterations=2) > 0) & ~(
+            cv2.erode(relocated.astype(np.uint8), kernel, iterations=2) > 0
+        )
         edge_c = np.where(near, dist_c, np.where(relocated, 2 * level + 1, 0)).astype(np.float32)
-        edge_c[~band] = 0.0
         obj = np.zeros((rh, rw), dtype=bool)
         obj[r0:r1, c0:c1] = relocated
         edge = np.zeros((rh, rw), dtype=np.float32)
