@@ -29,8 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from app.core.vision import Segmentation, segment, silhouette  # noqa: E402
-from app.errors import CagenetError  # noqa: E402
+from app.core.vision import Segmentation  # noqa: E402
 from tests.core.vision import synth  # noqa: E402
 
 BAR = 0.97
@@ -90,18 +89,8 @@ def failure_mode(case: synth.SynthCase, found: NDArray[np.bool_] | None, error: 
 def run(case: synth.SynthCase) -> tuple[Outcome, Segmentation | None]:
     p = case.params
     started = time.perf_counter()
-    seg: Segmentation | None = None
-    iou = sil_iou = 0.0
-    error = ""
-    step = "segment"
-    try:
-        seg = segment(case.rgb)
-        iou = synth.mask_iou(seg.mask, case.mask)
-        step = "silhouette"
-        sil = silhouette(seg)
-        sil_iou = synth.mask_iou(synth.rasterise(sil.contour_px, p.height, p.width), case.mask)
-    except CagenetError as exc:
-        error = f"{step}: {type(exc).__name__}: {exc}"
+    e = synth.evaluate(case)
+    seg, iou, sil_iou, error = e.segmentation, e.iou, e.silhouette_iou, e.error
     ms = 1e3 * (time.perf_counter() - started)
     found = seg.mask if seg is not None else None
     mode = failure_mode(case, found, error) if iou < BAR else ""

@@ -513,9 +513,7 @@ def segment(
         # hysteresis: what clears the half-contrast level and connects to the core, within reach of the
         # coarse mask; thin parts (spikes, handles) the coarse detection cut off grow back this way
         band = cv2.dilate(obj_c.astype(np.uint8), kernel, iterations=2 + 3 * f) > 0
-        _, labels = cv2.connectedComponents(
-            ((dist_c > level) & band | core).astype(np.uint8), connectivity=8
-        )
+        _, labels = cv2.connectedComponents(((dist_c > level) & band | core).astype(np.uint8), connectivity=8)
         attached = np.unique(labels[core])
         relocated = _fill_holes(np.isin(labels, attached[attached > 0]))
         if not relocated.any():

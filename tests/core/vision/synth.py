@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from app.core.vision.segment import Segmentation
+
 __all__ = [
     "SIZES",
     "SynthCase",
@@ -443,3 +445,33 @@ def render(seed: int) -> SynthCase:
     mask.flags.writeable = False
     polygon.flags.writeable = False
     return SynthCase(rgb=rgb, mask=mask, polygon_px=polygon, params=params, jpeg=jpeg)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """What segment + silhouette made of a case: mask and outline IoU with the truth, or the error."""
+
+    segmentation: Segmentation | None
+    iou: float
+    silhouette_iou: float
+    error: str
+
+
+def evaluate(case: SynthCase) -> Evaluation:
+    """Segment a case and score it; expected outcomes (CagenetError) are recorded, anything else raises."""
+    from app.core.vision import segment, silhouette
+    from app.errors import CagenetError
+
+    seg = None
+    iou = sil_iou = 0.0
+    step = "segment"
+    try:
+        seg = segment(case.rgb)
+        iou = mask_iou(seg.mask, case.mask)
+        step = "silhouette"
+        sil = silhouette(seg)
+        h, w = case.mask.shape
+        sil_iou = mask_iou(rasterise(sil.contour_px, h, w), case.mask)
+    except CagenetError as exc:
+        return Evaluation(seg, iou, sil_iou, f"{step}: {type(exc).__name__}: {exc}")
+    return Evaluation(seg, iou, sil_iou, "")

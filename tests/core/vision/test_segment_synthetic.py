@@ -18,8 +18,7 @@ import numpy as np
 import pytest
 from matplotlib.path import Path
 
-from app.core.vision import decode_image, segment, silhouette
-from app.errors import CagenetError
+from app.core.vision import decode_image
 from tests.core.vision import synth
 
 SEEDS = range(200)
@@ -50,19 +49,8 @@ def _margin(case: synth.SynthCase) -> float:
 
 def _run(seed: int) -> Result:
     case = synth.render(seed)
-    iou = sil_iou = 0.0
-    error = ""
-    step = "segment"
-    try:
-        seg = segment(case.rgb)
-        iou = synth.mask_iou(seg.mask, case.mask)
-        step = "silhouette"
-        sil = silhouette(seg)
-        h, w = case.mask.shape
-        sil_iou = synth.mask_iou(synth.rasterise(sil.contour_px, h, w), case.mask)
-    except CagenetError as exc:  # expected outcomes; anything else is a bug and propagates
-        error = f"{step}: {type(exc).__name__}: {exc}"
-    return Result(case.params, iou, sil_iou, synth.edge_limit_iou(case), error, _margin(case))
+    e = synth.evaluate(case)
+    return Result(case.params, e.iou, e.silhouette_iou, synth.edge_limit_iou(case), e.error, _margin(case))
 
 
 @pytest.fixture(scope="module")
