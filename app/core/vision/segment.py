@@ -45,6 +45,7 @@ SURFACE_FRACTION = 0.3
 LARGE_FRACTION = 0.15
 DETECTION_BLUR_PX = 1.0
 WORKING_SIDE_PX = 400
+EDGE_BLUR_PX = 0.6
 
 
 class Polarity(Enum):
@@ -498,7 +499,9 @@ def segment(
         pad = 4 + 3 * f
         r0, r1 = max(0, (by - pad) * f), min(rh, (by + bh + pad) * f)
         c0, c1 = max(0, (bx - pad) * f), min(rw, (bx + bw + pad) * f)
-        lab_c = _lab(np.ascontiguousarray(view[r0:r1, c0:c1]))
+        # a touch of smoothing steadies the half-contrast crossing against pixel and JPEG noise
+        # (sigma 0.6 px: 74.7 % -> 75.7 % of synthetic cases at the bar; 1.0 px rounds corners)
+        lab_c = cv2.GaussianBlur(_lab(np.ascontiguousarray(view[r0:r1, c0:c1])), (0, 0), EDGE_BLUR_PX)
         dist_c = _distance(lab_c, model.evaluate(rh, rw, slice(r0, r1), slice(c0, c1)), polarity)
         coarse = pick.obj.astype(np.uint8)
         if f > 1:
