@@ -209,13 +209,6 @@ def _components(candidate: BoolArray) -> tuple[NDArray[np.int32], list[_Componen
     return labels, comps
 
 
-def _largest(mask: BoolArray) -> BoolArray:
-    labels, comps = _components(mask)
-    if not comps:
-        return mask
-    return _fill_holes(labels == comps[0].label)
-
-
 @dataclass(frozen=True)
 class _Pick:
     """What a foreground holds: the object (or why there is no clean one), and the largest support
