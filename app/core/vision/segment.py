@@ -118,7 +118,7 @@ class _Surface:
 def _fit_surface(lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp]) -> _Surface:
     """Fit the colour at pixels (vv, uu), iteratively dropping outliers (tape, edges, objects)."""
     h, w = lab.shape[:2]
-    step = max(1, len(uu) // 2000)
+    step = max(1, len(uu) // 1200)
     uu, vv = uu[::step], vv[::step]
     un = uu / max(w - 1, 1) * 2 - 1
     vn = vv / max(h - 1, 1) * 2 - 1
@@ -130,7 +130,7 @@ def _fit_surface(lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp]) ->
     keep = spread <= np.median(spread)
     coef: NDArray[np.float64] = np.zeros((6, 3))
     sigma = 1.0
-    for _ in range(5):
+    for _ in range(3):
         Ak = A[keep]
         # normal equations: 6 x 6, far cheaper than a general least-squares call on thousands of rows
         coef = np.asarray(np.linalg.solve(Ak.T @ Ak + 1e-9 * np.eye(6), Ak.T @ samples[keep]), np.float64)
@@ -238,7 +238,11 @@ def _pick(
     labels, comps = _components(candidate)
     noise = max(4, int(2e-4 * h * w))
     # labels meeting the surface's edge, found once rather than per component
-    ignored = set(np.unique(labels[ignore]).tolist()) if ignore is not None else set()
+    ignored = (
+        set(np.flatnonzero(np.bincount(labels[ignore], minlength=1)).tolist())
+        if ignore is not None
+        else set()
+    )
     surface: BoolArray | None = None
     objects: list[_Component] = []
     for c in comps:
@@ -510,8 +514,9 @@ def segment(
         # coarse mask; thin parts (spikes, handles) the coarse detection cut off grow back this way
         band = cv2.dilate(obj_c.astype(np.uint8), kernel, iterations=2 + 3 * f) > 0
         _, labels = cv2.connectedComponents(((dist_c > level) & band | core).astype(np.uint8), connectivity=8)
-        attached = np.unique(labels[core])
-        relocated = _fill_holes(np.isin(labels, attached[attached > 0]))
+        attached = np.bincount(labels[core], minlength=labels.max() + 1) > 0
+        attached[0] = False
+        relocated = _fill_holes(attached[labels])
         if not relocated.any():
             relocated = core
         near = (cv2.dilate(relocated.astype(np.uint8), kernel, iterations=2) > 0) & ~(

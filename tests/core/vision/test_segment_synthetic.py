@@ -24,8 +24,8 @@ from tests.core.vision import synth
 SEEDS = range(200)
 BAR = 0.97
 # Measured on SEEDS with app/core/vision/segment.py of 2026-12-13 18:00: floors to keep (module docstring).
-MASK_FLOOR = 155 / 200
-SILHOUETTE_FLOOR = 152 / 200
+MASK_FLOOR = 157 / 200
+SILHOUETTE_FLOOR = 153 / 200
 
 
 @dataclass(frozen=True)
