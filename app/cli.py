@@ -108,7 +108,7 @@ def _cmd_cage(args: argparse.Namespace) -> int:
     from app.core.caging import caging_set
     from app.core.pins import pin_configurations
     from app.core.vision.decode import DEFAULT_MAX_BYTES
-    from app.report import add_image_frame, caging_document, silhouette_document, summary_lines
+    from app.report import caging_document, silhouette_document, summary_lines
 
     data = _read_bytes(args.shape, DEFAULT_MAX_BYTES)
     plot_target = _writable_target(args.plot) if args.plot else None
@@ -129,10 +129,9 @@ def _cmd_cage(args: argparse.Namespace) -> int:
     extra = {"pins": 1e3 * (time.perf_counter() - started)}
     if found is not None:
         extra = {f"image_{k}": v for k, v in found.timings_ms.items() if k != "total"} | extra
-    doc = caging_document(result, pins, extra)
+    doc = caging_document(result, pins, extra, args.mm_per_px if found is not None else None)
     if found is not None:
         doc["object"]["image"] = silhouette_document(found)
-        add_image_frame(doc, args.mm_per_px)
     if plot_target is not None:
         from app.plotting import save_caging_plot
 

@@ -8,13 +8,14 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from app.core.caging import Basin, BasinFamily, CagingResult, Section
 from app.core.geometry import FloatArray, polygon_area
 from app.core.pins import PinConfiguration
 from app.core.vision.pipeline import ImageSilhouette
 
 __all__ = [
-    "add_image_frame",
     "caging_document",
     "caging_set_document",
     "silhouette_document",
@@ -65,13 +66,18 @@ def _family(f: BasinFamily) -> Json:
     return doc
 
 
-def _pins(pc: PinConfiguration, centroid_input: FloatArray) -> Json:
+def _pins(pc: PinConfiguration, centroid_input: FloatArray, mm_per_px: float | None) -> Json:
     ox, oy, yaw = pc.T_object_gripper
+    gripper_input = np.array([ox, oy]) + centroid_input
+    pins_input = {
+        "contact": pc.pins_in_object_frame(pc.pins_contact_gripper_mm) + centroid_input,
+        "start": pc.pins_in_object_frame(pc.pins_start_gripper_mm) + centroid_input,
+    }
 
-    def pins(p: FloatArray) -> list[list[float | None]]:
-        return [[_r(x), _r(y)] for x, y in p]
+    def pins(p: FloatArray, nd: int = 6) -> list[list[float | None]]:
+        return [[_r(x, nd), _r(y, nd)] for x, y in p]
 
-    return {
+    doc: Json = {
         "kind": pc.kind,
         "config": _config(pc.X),
         "g": _r(pc.g),
@@ -94,16 +100,26 @@ def _pins(pc: PinConfiguration, centroid_input: FloatArray) -> Json:
             "contact": pins(pc.pins_contact_gripper_mm),
             "start": pins(pc.pins_start_gripper_mm),
         },
-        "pins_input_mm": {
-            "contact": pins(pc.pins_in_object_frame(pc.pins_contact_gripper_mm) + centroid_input),
-            "start": pins(pc.pins_in_object_frame(pc.pins_start_gripper_mm) + centroid_input),
-        },
+        "pins_input_mm": {k: pins(v) for k, v in pins_input.items()},
         "gripper_pose_input": {
-            "x_mm": _r(ox + centroid_input[0]),
-            "y_mm": _r(oy + centroid_input[1]),
+            "x_mm": _r(gripper_input[0]),
+            "y_mm": _r(gripper_input[1]),
             "yaw_rad": _r(yaw),
         },
     }
+    if mm_per_px is not None:
+        # the polygon came from an image: input frame x = u s, y = -v s
+        flip = np.array([1.0, -1.0]) / mm_per_px
+        doc["pins_image_px"] = {k: pins(v * flip, 3) for k, v in pins_input.items()}
+        u, v = gripper_input * flip
+        doc["gripper_pose_image_px"] = {
+            "u_px": _r(u, 3),
+            "v_px": _r(v, 3),
+            # the gripper's x-axis makes this angle with the image u axis, counter-clockwise as seen
+            # with y up (clockwise on screen, where v points down)
+            "yaw_rad": _r(yaw),
+        }
+    return doc
 
 
 def caging_set_document(result: CagingResult) -> Json:
@@ -132,12 +148,16 @@ def caging_set_document(result: CagingResult) -> Json:
 
 
 def caging_document(
-    result: CagingResult, pins: list[PinConfiguration], extra_timings_ms: dict[str, float] | None = None
+    result: CagingResult,
+    pins: list[PinConfiguration],
+    extra_timings_ms: dict[str, float] | None = None,
+    mm_per_px: float | None = None,
 ) -> Json:
     """The document `cagenet cage --json` prints: SPEC §7's fields that an analytic run computes.
 
     ``extra_timings_ms``: stages run after the caging set (pin configurations, ...); they are added to
-    the per-stage timings and to ``total``.
+    the per-stage timings and to ``total``. ``mm_per_px``: the polygon came from an image at this
+    scale; the pin configurations then also carry image pixels.
     """
     timings = {k: v for k, v in result.timings_ms.items() if k != "total"}
     timings.update(extra_timings_ms or {})
@@ -159,7 +179,7 @@ def caging_document(
         "pin_radius_mm": result.pin_radius,
         "caging_set": {"analytic": caging_set_document(result)},
         "basins": [_family(f) for f in result.families],
-        "pin_configurations": [_pins(pc, result.centroid_input) for pc in pins],
+        "pin_configurations": [_pins(pc, result.centroid_input, mm_per_px) for pc in pins],
         "grid": {
             "nx": nx,
             "ny": ny,
@@ -226,22 +246,3 @@ def silhouette_document(found: ImageSilhouette) -> Json:
         "frames": "polygon_mm: x = u mm_per_px, y = -v mm_per_px (image u right, v down; y up)",
         "timings_ms": {k: round(v, 3) for k, v in found.timings_ms.items()},
     }
-
-
-def add_image_frame(doc: Json, mm_per_px: float) -> None:
-    """Add image-pixel coordinates to the pin configurations of a caging document whose polygon came
-    from an image (input frame x = u s, y = -v s)."""
-
-    def px(points: list[list[float | None]]) -> list[list[float | None]]:
-        return [[_r(float(x) / mm_per_px, 3), _r(-float(y) / mm_per_px, 3)] for x, y in points]  # type: ignore[arg-type]
-
-    for pc in doc["pin_configurations"]:
-        pc["pins_image_px"] = {k: px(v) for k, v in pc["pins_input_mm"].items()}
-        pose = pc["gripper_pose_input"]
-        pc["gripper_pose_image_px"] = {
-            "u_px": _r(pose["x_mm"] / mm_per_px, 3),
-            "v_px": _r(-pose["y_mm"] / mm_per_px, 3),
-            # the gripper's x-axis makes this angle with the image u axis, counter-clockwise as seen
-            # with y up (clockwise on screen, where v points down)
-            "yaw_rad": pose["yaw_rad"],
-        }
