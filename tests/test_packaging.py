@@ -70,3 +70,12 @@ def test_ci_runs_the_readme_test_command_verbatim() -> None:
     commands = [ln for ln in block.strip().splitlines() if ln.strip()]
     assert len(commands) == 2
     assert commands[1] in (ROOT / ".ci" / "run").read_text()
+
+
+def test_compiled_kernels_are_not_cached_inside_the_package(tmp_path: Path) -> None:
+    """numba's cache goes to a per-user folder: files in site-packages that pip did not install would
+    outlive an uninstall and shadow a later editable install."""
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    code = "import app.core.grasping, numba; print(numba.config.CACHE_DIR)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.strip() == str(tmp_path / "cache" / "cagenet" / "numba")
