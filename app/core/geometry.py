@@ -42,7 +42,10 @@ def rotation(theta: float) -> FloatArray:
 def polygon_area(polygon: FloatArray) -> float:
     """Signed shoelace area, positive for counter-clockwise vertices (mm^2)."""
     x, y = polygon[:, 0], polygon[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    # slices rather than np.roll: this runs in loops (outline simplification) where roll's copies and
+    # axis normalisation cost more than the arithmetic
+    wrap = x[-1] * y[0] - x[0] * y[-1]
+    return 0.5 * float(np.dot(x[:-1], y[1:]) - np.dot(x[1:], y[:-1]) + wrap)
 
 
 def polygon_centroid(polygon: FloatArray) -> FloatArray:

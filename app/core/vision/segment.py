@@ -21,6 +21,7 @@ from enum import Enum
 from functools import lru_cache, partial
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from app.errors import (
@@ -100,19 +101,53 @@ class _Surface:
     coef: NDArray[np.float64]
     sigma: float
 
-    def evaluate(self, h: int, w: int, rows: slice = slice(None), cols: slice = slice(None)) -> FloatImage:
-        """The modelled colour (H', W', 3) on the pixels rows x cols of an h x w image."""
-        import cv2
-
-        v = np.arange(h, dtype=np.float64)[rows] / max(h - 1, 1) * 2 - 1
-        u = np.arange(w, dtype=np.float64)[cols] / max(w - 1, 1) * 2 - 1
-        # the surface is smooth: evaluate it on a coarse lattice and interpolate up
-        gv = np.linspace(v[0], v[-1], max(2, len(v) // 8))
-        gu = np.linspace(u[0], u[-1], max(2, len(u) // 8))
-        mv, mu = np.meshgrid(gv, gu, indexing="ij")
-        coarse = (_design(mu, mv) @ self.coef).astype(np.float32)
-        out: FloatImage = cv2.resize(coarse, (len(u), len(v)), interpolation=cv2.INTER_LINEAR)
+    def distance(
+        self,
+        lab: FloatImage,
+        polarity: Polarity,
+        h: int,
+        w: int,
+        origin: tuple[int, int] = (0, 0),
+    ) -> FloatImage:
+        """Colour distance (``_weighted``) of ``lab`` (H', W', 3) from the modelled colour, where ``lab``
+        holds the pixels of an h x w image from row, column ``origin`` on. With a known polarity, pixels
+        changed the other way (lighter than the background when the object is dark) count as background
+        whatever their hue."""
+        sign = 1 if polarity is Polarity.DARK else -1 if polarity is Polarity.LIGHT else 0
+        out: FloatImage = _distance_kernel(
+            np.ascontiguousarray(lab, dtype=np.float32), self.coef, h, w, origin[0], origin[1], sign
+        )
         return out
+
+
+@njit(cache=True, nogil=True)
+def _distance_kernel(
+    lab: FloatImage, coef: NDArray[np.float64], h: int, w: int, r0: int, c0: int, sign: int
+) -> FloatImage:  # pragma: no cover - compiled
+    # one fused pass: evaluating the quadric, subtracting and taking the norm as separate numpy steps
+    # made four full-size temporaries and cost about a third of the detection
+    rows, cols = lab.shape[0], lab.shape[1]
+    out = np.empty((rows, cols), dtype=np.float32)
+    sv = 2.0 / max(h - 1, 1)
+    su = 2.0 / max(w - 1, 1)
+    lw = LUMINANCE_WEIGHT
+    for i in range(rows):
+        v = (r0 + i) * sv - 1.0
+        base = np.empty(3)
+        lin_u = np.empty(3)
+        for c in range(3):
+            base[c] = coef[0, c] + coef[2, c] * v + coef[5, c] * v * v
+            lin_u[c] = coef[1, c] + coef[4, c] * v
+        for j in range(cols):
+            u = (c0 + j) * su - 1.0
+            dl = lab[i, j, 0] - (base[0] + lin_u[0] * u + coef[3, 0] * u * u)
+            if (sign > 0 and dl >= 0.0) or (sign < 0 and dl <= 0.0):
+                out[i, j] = 0.0
+                continue
+            da = lab[i, j, 1] - (base[1] + lin_u[1] * u + coef[3, 1] * u * u)
+            db = lab[i, j, 2] - (base[2] + lin_u[2] * u + coef[3, 2] * u * u)
+            out[i, j] = np.sqrt(lw * dl * dl + da * da + db * db)
+    return out
 
 
 def _fit_surface(lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp]) -> _Surface:
@@ -365,18 +400,6 @@ def _check_roi(roi: tuple[int, int, int, int] | None, w: int, h: int) -> tuple[i
     return x, y, rw, rh
 
 
-def _distance(lab: FloatImage, model: FloatImage, polarity: Polarity) -> FloatImage:
-    """Colour distance from the background model; with a known polarity, pixels changed the other way
-    (lighter than the background when the object is dark) count as background whatever their hue."""
-    delta = lab - model
-    distance = _weighted(delta)
-    if polarity is Polarity.DARK:
-        distance[delta[..., 0] >= 0] = 0.0
-    elif polarity is Polarity.LIGHT:
-        distance[delta[..., 0] <= 0] = 0.0
-    return distance
-
-
 def _clean(raw: BoolArray, k: int) -> BoolArray:
     import cv2
 
@@ -449,7 +472,7 @@ def segment(
         # can then sit at 4 sigma of the smoothed noise instead of the raw one
         lab_s = cv2.GaussianBlur(_lab(small), (0, 0), DETECTION_BLUR_PX)
         model = _fit_surface(lab_s, *_border_pixels(hs, ws))
-        dist_s = _distance(lab_s, model.evaluate(hs, ws), polarity)
+        dist_s = model.distance(lab_s, polarity, hs, ws)
         threshold = max(_otsu(dist_s), 4.0 * model.sigma, 2.0)
         k = 3
         pick_in = partial(
@@ -466,7 +489,7 @@ def segment(
             if own.sum() < 12:
                 return _Pick(None, None), model, threshold
             board_model = _fit_surface(lab_s, *np.nonzero(own))
-            dist = _distance(lab_s, board_model.evaluate(hs, ws), polarity)
+            dist = board_model.distance(lab_s, polarity, hs, ws)
             level = max(_otsu(dist[inner]), 4.0 * board_model.sigma, 2.0)
             edge_of_board = cv2.dilate((~inner).astype(np.uint8), kernel) > 0
             found = pick_in(_clean((dist > level) & inner, k), where="support surface", ignore=edge_of_board)
@@ -499,7 +522,7 @@ def segment(
         # a touch of smoothing steadies the half-contrast crossing against pixel and JPEG noise
         # (sigma 0.6 px: 74.7 % -> 75.7 % of synthetic cases at the bar; 1.0 px rounds corners)
         lab_c = cv2.GaussianBlur(_lab(np.ascontiguousarray(view[r0:r1, c0:c1])), (0, 0), EDGE_BLUR_PX)
-        dist_c = _distance(lab_c, model.evaluate(rh, rw, slice(r0, r1), slice(c0, c1)), polarity)
+        dist_c = model.distance(lab_c, polarity, rh, rw, (r0, c0))
         coarse = pick.obj.astype(np.uint8)
         if f > 1:
             coarse = cv2.resize(coarse, (ws * f, hs * f), interpolation=cv2.INTER_NEAREST)
