@@ -21,6 +21,7 @@ __all__ = [
     "DecodedImage",
     "ImageFormat",
     "decode_image",
+    "gif_frames",
     "read_dimensions",
     "sniff_format",
 ]
@@ -35,6 +36,7 @@ class ImageFormat(Enum):
     JPEG = "jpeg"
     BMP = "bmp"
     TIFF = "tiff"
+    GIF = "gif"  # single-frame only: MPEG-7 and other silhouette sets ship as GIF
 
 
 @dataclass(frozen=True)
@@ -70,9 +72,11 @@ def sniff_format(data: bytes) -> ImageFormat:
         return ImageFormat.BMP
     if data.startswith((b"II*\x00", b"MM\x00*")):
         return ImageFormat.TIFF
+    if data.startswith((b"GIF87a", b"GIF89a")):
+        return ImageFormat.GIF
     shown = data[:8].hex(" ")
     raise UnsupportedImageTypeError(
-        f"unsupported image type (first bytes {shown}): send PNG, JPEG, BMP or TIFF"
+        f"unsupported image type (first bytes {shown}): send PNG, JPEG, BMP, TIFF or GIF"
     )
 
 
@@ -149,11 +153,50 @@ def _tiff_dimensions(data: bytes) -> tuple[int, int]:
     return dims[256], dims[257]
 
 
+def _gif_dimensions(data: bytes) -> tuple[int, int]:
+    if len(data) < 13:
+        raise ImageDecodeError("truncated GIF: no logical screen descriptor")
+    width, height = struct.unpack("<HH", data[6:10])
+    return width, height
+
+
+def gif_frames(data: bytes) -> int:
+    """The number of images in a GIF, by walking its blocks (no pixel is decoded); -1 when the data
+    ends before the trailer."""
+    packed = data[10]
+    i = 13 + (3 * 2 ** ((packed & 7) + 1) if packed & 0x80 else 0)
+    frames = 0
+    n = len(data)
+
+    def skip_sub_blocks(j: int) -> int:
+        while j < n and data[j] != 0:
+            j += data[j] + 1
+        return j + 1
+
+    while i < n:
+        block = data[i]
+        if block == 0x3B:  # trailer
+            return frames
+        if block == 0x21:  # extension: label, then data sub-blocks
+            i = skip_sub_blocks(i + 2)
+        elif block == 0x2C:  # image descriptor, optional local colour table, LZW code size, data
+            if i + 10 > n:
+                break
+            local = data[i + 9]
+            i += 10 + (3 * 2 ** ((local & 7) + 1) if local & 0x80 else 0)
+            i = skip_sub_blocks(i + 1)
+            frames += 1
+        else:
+            raise ImageDecodeError(f"corrupt GIF: unknown block 0x{block:02x} at byte {i}")
+    return -1
+
+
 _DIMENSIONS = {
     ImageFormat.PNG: _png_dimensions,
     ImageFormat.JPEG: _jpeg_dimensions,
     ImageFormat.BMP: _bmp_dimensions,
     ImageFormat.TIFF: _tiff_dimensions,
+    ImageFormat.GIF: _gif_dimensions,
 }
 
 
@@ -182,7 +225,7 @@ def _looks_complete(fmt: ImageFormat, data: bytes) -> bool:
 def decode_image(
     data: bytes, *, max_bytes: int = DEFAULT_MAX_BYTES, max_pixels: int = DEFAULT_MAX_PIXELS
 ) -> DecodedImage:
-    """Decode PNG, JPEG, BMP or TIFF bytes into RGB uint8 and an optional alpha mask.
+    """Decode PNG, JPEG, BMP, TIFF or (single-frame) GIF bytes into RGB uint8 and an optional alpha mask.
 
     Raises
     ------
@@ -190,7 +233,7 @@ def decode_image(
         More than ``max_bytes`` bytes, or a header declaring more than ``max_pixels`` pixels: checked
         before anything is decoded.
     UnsupportedImageTypeError
-        Not one of the four formats (GIF, WebP, a text file named .png ...).
+        Not one of the five formats (WebP, a text file named .png ...), or an animated GIF.
     ImageDecodeError
         Empty, truncated or corrupt.
     """
@@ -204,7 +247,15 @@ def decode_image(
             f"the image declares {width} x {height} = {width * height:,} pixels, more than the limit of "
             f"{max_pixels:,}"
         )
-    if not _looks_complete(fmt, data):
+    if fmt is ImageFormat.GIF:
+        frames = gif_frames(data)
+        if frames > 1:
+            raise UnsupportedImageTypeError(
+                f"unsupported image type: an animated GIF ({frames} frames); send a single image"
+            )
+        if frames < 1:
+            raise ImageDecodeError("truncated GIF: the data ends before the image does")
+    elif not _looks_complete(fmt, data):
         raise ImageDecodeError(f"truncated {fmt.value.upper()}: the data ends before the image does")
     # old OS/2 bitmaps (12-byte header) come back grey with UNCHANGED; they have no alpha to keep
     os2 = fmt is ImageFormat.BMP and data[14:18] == b"\x0c\x00\x00\x00"

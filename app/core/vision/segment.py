@@ -33,7 +33,7 @@ from app.errors import (
     SeveralObjectsError,
 )
 
-__all__ = ["Polarity", "Segmentation", "segment", "select_object"]
+__all__ = ["Polarity", "Segmentation", "mask_edge_field", "segment", "select_object"]
 
 BoolArray = NDArray[np.bool_]
 FloatImage = NDArray[np.float32]
@@ -384,7 +384,8 @@ def _grabcut(rgb: NDArray[np.uint8], mask: BoolArray, iterations: int = 3) -> Bo
     return refined
 
 
-def _mask_field(mask: BoolArray) -> tuple[FloatImage, float]:
+def mask_edge_field(mask: BoolArray) -> tuple[FloatImage, float]:
+    """A smoothed mask and its 0.5 level: the sub-pixel outline of a binary mask."""
     import cv2
 
     field_: FloatImage = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 0.8)
@@ -461,7 +462,7 @@ def segment(
             where=where,
             offset=(x, y),
         )
-        edge, level = _mask_field(obj)
+        edge, level = mask_edge_field(obj)
         method = "supplied mask"
         timings["select"] = 1e3 * (time.perf_counter() - t0)
     else:
@@ -554,7 +555,7 @@ def segment(
         if grabcut:
             t1 = time.perf_counter()
             obj = select_object(_grabcut(view, obj), min_object_px=min_object_px, where=where, offset=(x, y))
-            edge, level = _mask_field(obj)
+            edge, level = mask_edge_field(obj)
             method += " + GrabCut"
             timings["grabcut"] = 1e3 * (time.perf_counter() - t1)
 

@@ -14,10 +14,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.core.geometry import FloatArray, as_polygon, canonical_frame, polygon_area, polygon_centroid
-from app.core.vision.segment import Segmentation
+from app.core.vision.segment import Segmentation, mask_edge_field, select_object
 from app.errors import InvalidInputError
 
-__all__ = ["Silhouette", "px_to_mm", "silhouette"]
+__all__ = ["Silhouette", "mask_outline", "px_to_mm", "silhouette"]
 
 DEFAULT_AREA_TOLERANCE = 1e-3
 
@@ -126,3 +126,24 @@ def silhouette(
         bbox_px=seg.bbox_px,
         image_size=(w, h),
     )
+
+
+def mask_outline(mask: NDArray[np.bool_], *, area_tolerance: float = DEFAULT_AREA_TOLERANCE) -> FloatArray:
+    """The outline (K, 2) [u, v] px of the largest object in a binary silhouette image, holes filled.
+
+    For silhouette collections (MPEG-7 CE-Shape-1 and the like) rather than photos: the largest
+    component is the shape, smaller ones are specks, and a shape cut by the frame is closed along the
+    frame's edge (the image is padded with background) instead of being refused as ``segment`` would.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim != 2:
+        raise InvalidInputError(f"mask must be a 2-D array, got shape {mask.shape}")
+    pad = 2
+    padded = np.pad(mask, pad)
+    obj = select_object(padded, comparable_ratio=math.inf)
+    field_, level = mask_edge_field(obj)
+    rows, cols = np.flatnonzero(obj.any(axis=1)), np.flatnonzero(obj.any(axis=0))
+    bbox = (int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1))
+    ring = _simplify(_outer_contour(field_, level, bbox), area_tolerance)
+    outline: FloatArray = ring - pad
+    return outline

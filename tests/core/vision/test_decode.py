@@ -27,6 +27,7 @@ from app.core.vision.decode import (
     DecodedImage,
     ImageFormat,
     decode_image,
+    gif_frames,
     read_dimensions,
     sniff_format,
 )
@@ -146,6 +147,42 @@ def gif_bytes() -> bytes:
     screen = struct.pack("<HHBBB", 1, 1, 0x80, 0, 0) + bytes([0, 0, 0, 255, 255, 255])
     image = b"," + struct.pack("<HHHHB", 0, 0, 1, 1, 0) + bytes([2, 2, 0x44, 0x01, 0])
     return b"GIF89a" + screen + image + b";"
+
+
+def animated_gif_bytes(frames: int = 3) -> bytes:
+    """``gif_bytes`` with the image (and a graphic control extension before it) repeated."""
+    single = gif_bytes()
+    screen, image = single[:19], single[19:-1]
+    control = b"!\xf9\x04" + struct.pack("<BHB", 0, 10, 0) + b"\x00"  # 0.1 s delay per frame
+    return screen + (control + image) * frames + b";"
+
+
+def test_gif_decodes_with_its_palette_colours() -> None:
+    image = decode_image(gif_bytes())
+    assert image.format is ImageFormat.GIF and image.size == (1, 1)
+    assert image.rgb.tolist() == [[[0, 0, 0]]]  # colour index 0 of the table: black
+
+
+def test_gif_from_cv2_round_trips() -> None:
+    rgb = textured_rgb()
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    binary = np.where(grey > 128, 255, 0).astype(np.uint8)  # two colours: GIF's palette holds them exactly
+    image = decode_image(encode(np.dstack([binary] * 3), ".gif"))  # cv2 writes GIF from colour only
+    assert image.format is ImageFormat.GIF and image.size == (64, 48)
+    assert np.array_equal(image.rgb[..., 0] > 127, binary > 127)
+
+
+def test_gif_frames_are_counted_without_decoding() -> None:
+    assert gif_frames(gif_bytes()) == 1
+    assert gif_frames(animated_gif_bytes(3)) == 3
+    assert gif_frames(gif_bytes()[:-1]) == -1  # no trailer
+
+
+def test_gif_pixel_bomb_is_refused_from_its_screen_descriptor() -> None:
+    bomb = bytearray(gif_bytes())
+    bomb[6:10] = struct.pack("<HH", 60_000, 60_000)
+    with pytest.raises(ImageTooLargeError, match="60000 x 60000"):
+        decode_image(bytes(bomb))
 
 
 def with_jpeg_sof_size(jpeg: bytes, width: int, height: int) -> bytes:
@@ -465,7 +502,6 @@ WRONG_MAGIC = {
 }
 
 OTHER_FORMATS = {
-    "gif": gif_bytes(),
     "webp": encode(textured_rgb(), ".webp"),
     "pdf": b"%PDF-1.7\n%\xe2\xe3\xcf\xd3\n1 0 obj\n",
     "zip": b"PK\x03\x04" + bytes(26),
@@ -485,7 +521,7 @@ def test_wrong_magic_is_unsupported(data: bytes) -> None:
 
 @pytest.mark.parametrize("data", list(OTHER_FORMATS.values()), ids=list(OTHER_FORMATS))
 def test_other_formats_are_unsupported(data: bytes) -> None:
-    with pytest.raises(UnsupportedImageTypeError, match="PNG, JPEG, BMP or TIFF"):
+    with pytest.raises(UnsupportedImageTypeError, match="PNG, JPEG, BMP, TIFF or GIF"):
         decode_image(data)
 
 
@@ -664,7 +700,8 @@ MESSAGE_MAX_BYTES = 1000  # every other case is smaller
 ERROR_CASES = {
     "empty": (b"", ImageDecodeError, "empty"),
     "text": (TEXT, UnsupportedImageTypeError, "unsupported"),
-    "gif": (gif_bytes(), UnsupportedImageTypeError, "unsupported"),
+    "animated gif": (animated_gif_bytes(), UnsupportedImageTypeError, "animated"),
+    "truncated gif": (gif_bytes()[:-3], ImageDecodeError, "truncated GIF"),
     "truncated png": (encodings()["png"][:100], ImageDecodeError, "truncated"),
     "truncated jpeg": (encodings()["jpeg"][:100], ImageDecodeError, "JPEG"),
     "truncated bmp": (encodings()["bmp"][:100], ImageDecodeError, "truncated"),
