@@ -55,3 +55,55 @@ class ObjectCutError(SegmentationError):
 
 class ObjectTooSmallError(SegmentationError):
     """The object covers too few pixels for a trustworthy contour."""
+
+
+class InvalidNameError(InvalidInputError):
+    """A version, object, model or array name that is not safe as one path component; refused before any
+    file is touched."""
+
+
+class StoreError(CagenetError):
+    """The model store cannot do what was asked (base of the store's errors)."""
+
+
+class StoreBusyError(StoreError):
+    """The store's write lock was not acquired within the timeout (another process is writing)."""
+
+
+class VersionNotFoundError(StoreError, LookupError):
+    """No model version of that name exists in the store."""
+
+
+class NoDefaultModelError(StoreError):
+    """The store has no default version yet (nothing was promoted)."""
+
+
+class StoreConflictError(StoreError):
+    """The request contradicts the store's state, e.g. deleting the default version."""
+
+
+class CorruptStoreError(StoreError):
+    """A file of the store is damaged or was edited: it is refused, never served.
+
+    ``path`` is the file (or folder) that failed and ``reason`` what failed about it.
+    """
+
+    def __init__(self, message: str, *, path: str, reason: str) -> None:
+        super().__init__(message)
+        self.path = path
+        self.reason = reason
+
+
+class CorruptVersionError(CorruptStoreError):
+    """A model version fails its checks (manifest seal, schema, sha256 of the arrays, layout)."""
+
+    def __init__(self, message: str, *, version: str, path: str, reason: str) -> None:
+        super().__init__(message, path=path, reason=reason)
+        self.version = version
+
+
+class UnsupportedSchemaError(CorruptVersionError):
+    """A manifest written with a schema_version this cagenet cannot read (newer, or no migration path).
+
+    Not damage, but not servable either, so it is refused like a corrupt version.
+    """
