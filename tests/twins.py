@@ -186,3 +186,22 @@ def slow_floods(G: ArrayLike, delta: float, *, drop_beyond_pass: bool = False) -
                 )
             )
     return kept
+
+
+def slow_related_minima(
+    X0s: FloatArray, g0s: FloatArray, steps: FloatArray, images: FloatArray, tolerance: float
+) -> list[tuple[int, int]]:
+    """Every (i, j) compared directly: image k of minimum i (``images`` (B, K, 3)) within 2.01 grid steps
+    of minimum j on each axis (theta modulo 2 pi), depths within ``tolerance``. O(B^2 K)."""
+    pairs = []
+    for i in range(len(X0s)):
+        for j in range(len(X0s)):
+            if abs(g0s[i] - g0s[j]) > tolerance:
+                continue
+            for image in images[i]:
+                d = image - X0s[j]
+                d[2] = (d[2] + math.pi) % (2 * math.pi) - math.pi
+                if np.all(np.abs(d) <= 2.01 * steps):
+                    pairs.append((i, j))
+                    break
+    return pairs

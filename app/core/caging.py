@@ -503,6 +503,41 @@ def _symmetry_images(X: FloatArray, sym: Symmetry) -> FloatArray:
     return np.stack(images, axis=1)
 
 
+def related_minima(
+    X0s: FloatArray, g0s: FloatArray, steps: FloatArray, sym: Symmetry, tolerance: float
+) -> list[tuple[int, int]]:
+    """Pairs (i, j) of minima (B, 3) [x, y, theta] whose depths ``g0s`` (B,) agree within ``tolerance``
+    and where a symmetry image of minimum i lies within two grid ``steps`` [dx, dy, dtheta] of minimum j
+    on every axis: the same basin seen through the quarter turn or the object's symmetry.
+
+    A k-d tree under the Chebyshev norm in cell-scaled coordinates finds the near pairs: comparing
+    every image with every basin needs B x K x B booleans, which for a 20-tooth gear (3,220 basins,
+    80 images each) is gigabytes and minutes.
+    """
+    from scipy.spatial import cKDTree
+
+    # two cells of slack: a symmetric image off the grid has its grid minimum up to a cell away
+    slack = 2.01 * np.asarray(steps, dtype=np.float64)
+    X0s = np.asarray(X0s, dtype=np.float64).reshape(-1, 3)
+    g0s = np.asarray(g0s, dtype=np.float64)
+    B = len(X0s)
+    if B == 0:
+        return []
+    images = _symmetry_images(X0s, sym).reshape(-1, 3)  # row i * K + k: image k of basin i
+    K = images.shape[0] // B
+    images[:, 2] = _wrap(images[:, 2])
+    targets = X0s.copy()
+    targets[:, 2] = _wrap(targets[:, 2])
+    # theta is periodic: the tree holds each X0 at theta and theta -+ 2 pi
+    shifted = [targets + np.array([0.0, 0.0, turn]) for turn in (0.0, 2 * math.pi, -2 * math.pi)]
+    tree = cKDTree(np.concatenate(shifted) / slack)
+    near = cKDTree(images / slack).sparse_distance_matrix(tree, 1.0, p=np.inf, output_type="ndarray")
+    i, j = near["i"] // K, near["j"] % B
+    keep = np.abs(g0s[i] - g0s[j]) <= tolerance
+    codes = np.unique(i[keep].astype(np.int64) * B + j[keep])
+    return [(int(c // B), int(c % B)) for c in codes]
+
+
 def _group_families(basins: list[Basin], grid: Grid, sym: Symmetry, tolerance: float) -> list[BasinFamily]:
     parent = list(range(len(basins)))
 
@@ -512,21 +547,11 @@ def _group_families(basins: list[Basin], grid: Grid, sym: Symmetry, tolerance: f
             i = parent[i]
         return i
 
-    # two cells of slack: a symmetric image off the grid has its grid minimum up to a cell away
-    slack = 2.01 * np.array([grid.dx, grid.dy, grid.dtheta])
     X0s = np.array([b.X0 for b in basins], dtype=np.float64).reshape(-1, 3)
-    g0s = np.array([b.g0 for b in basins])
-    images = _symmetry_images(X0s, sym)  # (B, K, 3)
-
-    def close(axis: int) -> NDArray[np.bool_]:  # (B, K, B): image k of basin i near basin j in one axis
-        d: FloatArray = images[:, :, axis, None] - X0s[None, None, :, axis]
-        within: NDArray[np.bool_] = np.abs(_wrap(d) if axis == 2 else d) <= slack[axis]
-        return within
-
-    near = close(0) & close(1) & close(2)
-    related = near.any(axis=1) & (np.abs(g0s[:, None] - g0s[None, :]) <= tolerance)
-    for i, j in zip(*np.nonzero(related), strict=True):
-        parent[find(int(j))] = find(int(i))
+    g0s = np.array([b.g0 for b in basins], dtype=np.float64)
+    steps = np.array([grid.dx, grid.dy, grid.dtheta])
+    for i, j in related_minima(X0s, g0s, steps, sym, tolerance):
+        parent[find(j)] = find(i)
     groups: dict[int, list[Basin]] = {}
     for i, b in enumerate(basins):
         groups.setdefault(find(i), []).append(b)

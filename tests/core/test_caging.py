@@ -7,16 +7,18 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from shapely.affinity import translate
 from shapely.geometry import Polygon
 from shapely.ops import unary_union
 
-from app.core.caging import CageStatus, CagingResult, caging_set, make_grid
-from app.core.geometry import as_polygon, rotation
+from app.core.caging import CageStatus, CagingResult, _symmetry_images, caging_set, make_grid, related_minima
+from app.core.geometry import Symmetry, as_polygon, rotation
 from app.errors import InvalidInputError, InvalidPolygonError
 from tests import shapes
 from tests.conftest import REFERENCE_SHAPES, cached_caging, reference_points, reference_result
-from tests.twins import slow_grasp_function
+from tests.twins import slow_grasp_function, slow_related_minima
 
 
 def _wrap(a: float) -> float:
@@ -330,3 +332,24 @@ def test_vertex_limit() -> None:
     with pytest.raises(InvalidPolygonError, match="more than the limit"):
         as_polygon(big, max_vertices=399)
     assert len(as_polygon(big)) == 400
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(0, 40),
+    order=st.integers(1, 6),
+    mirror=st.sampled_from([None, 0.0, 0.7]),
+)
+def test_related_minima_equal_the_direct_comparison(
+    seed: int, n: int, order: int, mirror: float | None
+) -> None:
+    rng = np.random.default_rng(seed)
+    steps = np.array([0.5, 0.5, 2 * math.pi / 180])
+    # clustered minima so that near pairs occur, theta anywhere (wrap-around included)
+    X0s = np.column_stack([rng.integers(-3, 4, n) * 0.4, rng.integers(-3, 4, n) * 0.4, rng.uniform(-4, 4, n)])
+    g0s = rng.integers(0, 3, n).astype(np.float64)
+    sym = Symmetry(order, mirror)
+    images = _symmetry_images(X0s, sym) if n else np.zeros((0, 1, 3))
+    expected = sorted(slow_related_minima(X0s, g0s, steps, images, 0.5))
+    assert related_minima(X0s, g0s, steps, sym, 0.5) == expected
