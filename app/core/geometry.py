@@ -241,11 +241,40 @@ class CanonicalFrame:
         return math.sqrt(self.area)
 
 
+ISOTROPY_TOLERANCE = 0.02  # relative gap of the two principal second moments below which no axis stands out
+HARMONIC_ORDERS = range(3, 41)  # up to 40 teeth; finer patterns are discs to the gripper
+
+
+def _harmonic_axis(p: FloatArray) -> float:
+    """A direction for a shape whose second moments are (nearly) equal in every direction: squares,
+    regular polygons, gears. The boundary moment of the order k that stands out most,
+    B_k = integral of z^k ds with z = x + i y about the centroid, turns by k phi when the shape turns by
+    phi, so alpha = arg(B_k) / k turns with the shape (modulo its symmetry 2 pi / k); a disc has no
+    such order and keeps alpha = 0."""
+    closed = np.vstack([p, p[:1]])
+    ds = np.hypot(*np.diff(closed, axis=0).T)
+    mid = 0.5 * (closed[:-1] + closed[1:])
+    z = mid[:, 0] + 1j * mid[:, 1]
+    r = np.abs(z)
+    orders = np.array(list(HARMONIC_ORDERS))
+    moments = np.array([np.sum(z**k * ds) for k in orders])
+    strengths = np.abs(moments) / np.array([np.sum(r**k * ds) for k in orders])
+    # the fundamental order, not a multiple of it (a 5-point star is as strong at 15, 20, 35): alpha
+    # from order k is only defined modulo 2 pi / k
+    clear = np.flatnonzero((strengths >= 0.5 * strengths.max()) & (strengths >= 1e-3))  # weaker: noise
+    if len(clear) == 0:
+        return 0.0
+    k = clear[0]
+    return math.atan2(moments[k].imag, moments[k].real) / int(orders[k])
+
+
 def canonical_frame(polygon: FloatArray) -> CanonicalFrame:
     """Centroid, principal axis (second moments, sign by the third moment) and area of a polygon.
 
     The moments are exact polygon integrals (Green's theorem over the edges), not point averages, so
-    the frame does not depend on how densely the outline is sampled.
+    the frame does not depend on how densely the outline is sampled. When the two principal moments
+    differ by less than ``ISOTROPY_TOLERANCE`` (a square, a hexagon, a gear) the principal axis is
+    rounding noise; the axis is then the shape's dominant angular harmonic (``_harmonic_axis``).
     """
     area = polygon_area(polygon)
     c = polygon_centroid(polygon)
@@ -256,6 +285,9 @@ def canonical_frame(polygon: FloatArray) -> CanonicalFrame:
     sxx = (cr * (x * x + x * xn + xn * xn)).sum() / 12.0
     syy = (cr * (y * y + y * yn + yn * yn)).sum() / 12.0
     sxy = (cr * (x * yn + 2 * x * y + 2 * xn * yn + xn * y)).sum() / 24.0
+    if math.hypot(sxx - syy, 2.0 * sxy) <= ISOTROPY_TOLERANCE * abs(sxx + syy):
+        alpha = math.remainder(_harmonic_axis(p), 2 * math.pi)
+        return CanonicalFrame(centroid=c, alpha=alpha, area=abs(area))
     alpha = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
     # third moment along the axis fixes the sign: the heavier tail points to +x
     u = p @ np.array([math.cos(alpha), math.sin(alpha)])

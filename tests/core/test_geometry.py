@@ -86,6 +86,34 @@ def test_canonical_frame_follows_rotation_and_translation(alpha: float, shift: t
     assert frame.scale_mm == pytest.approx(math.sqrt(polygon_area(base)))
 
 
+GEAR = np.array(
+    [
+        (r * math.cos(2 * math.pi * (k + f) / 16), r * math.sin(2 * math.pi * (k + f) / 16))
+        for k in range(16)
+        for f, r in ((0.0, 17.5), (0.2, 17.5), (0.3, 20.0), (0.7, 20.0), (0.8, 17.5))
+    ]
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    shape=st.sampled_from(
+        [("square", shapes.square(), 4), ("hexagon", shapes.hexagon(), 6), ("triangle", shapes.triangle(), 3)]
+        + [("star5", shapes.star(), 5), ("gear16", GEAR, 16)]
+    ),
+    alpha=st.floats(-math.pi, math.pi),
+)
+def test_canonical_frame_of_isotropic_shapes_turns_with_them(
+    shape: tuple[str, np.ndarray, int], alpha: float
+) -> None:
+    # equal second moments in every direction: the principal axis is noise, the harmonic axis is not
+    _, points, order = shape
+    ref = canonical_frame(as_polygon(points))
+    frame = canonical_frame(as_polygon(points @ rotation(alpha).T))
+    period = 2 * math.pi / order
+    assert math.remainder(frame.alpha - ref.alpha - alpha, period) == pytest.approx(0, abs=1e-6)
+
+
 def test_canonical_axis_of_rectangle_is_its_long_side() -> None:
     frame = canonical_frame(as_polygon(shapes.rectangle(60, 30) @ rotation(0.3).T))
     assert math.remainder(frame.alpha - 0.3, math.pi) == pytest.approx(0, abs=1e-9)
