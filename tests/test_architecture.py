@@ -8,12 +8,23 @@ from pathlib import Path
 
 import pytest
 
+APP = Path(__file__).resolve().parents[1] / "app"
 CORE_MODULES = sorted(
-    f"app.core.{p.stem}"
-    for p in (Path(__file__).resolve().parents[1] / "app" / "core").glob("*.py")
-    if p.stem != "__init__"
+    ".".join(p.relative_to(APP.parent).with_suffix("").parts).removesuffix(".__init__")
+    for p in (APP / "core").rglob("*.py")
 )
-FORBIDDEN = ("fastapi", "starlette", "pydantic", "viser", "matplotlib", "uvicorn", "httpx")
+FORBIDDEN = (
+    "fastapi",
+    "starlette",
+    "pydantic",
+    "viser",
+    "matplotlib",
+    "uvicorn",
+    "httpx",  # upper layers
+    "trimesh",
+    "shapely",
+    "filelock",  # meshes and files belong to app.knowledge and app.store
+)
 
 
 @pytest.mark.parametrize("module", CORE_MODULES)
@@ -34,4 +45,7 @@ def test_core_modules_listed() -> None:
         "app.core.caging",
         "app.core.pins",
         "app.core.squeeze",
+        "app.core.vision.segment",
+        "app.core.shape.matching",
+        "app.core.learning.mtkr",
     } <= set(CORE_MODULES)
