@@ -83,7 +83,7 @@ class View:
 
     @property
     def y(self) -> FloatArray | None:
-        """Label y, (4 + m_y,), or None without a cage (not a regression target)."""
+        """Label y, (5 + m_y,), or None without a cage (not a regression target)."""
         return self.label.y
 
     @property
@@ -144,12 +144,12 @@ class KnowledgeBase:
         return [o.name for o in self.objects]
 
     def training_arrays(self, name: str) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(X (n, m_x), Y (n, 4 + m_y), w (n,)) of an object's caged views: its regression targets,
+        """(X (n, m_x), Y (n, 5 + m_y), w (n,)) of an object's caged views: its regression targets,
         with the views' probabilities (no-cage views are left out)."""
         caged = [(v.x, v.y, v.probability) for v in self.object(name).views if v.y is not None]
         m_x, m_y = self.settings.m_x, self.settings.m_y
         X = np.array([c[0] for c in caged], dtype=np.float64).reshape(-1, m_x)
-        Y = np.array([c[1] for c in caged], dtype=np.float64).reshape(-1, 4 + m_y)
+        Y = np.array([c[1] for c in caged], dtype=np.float64).reshape(-1, 5 + m_y)
         w = np.array([c[2] for c in caged], dtype=np.float64)
         return X, Y, w
 

@@ -52,7 +52,7 @@ __all__ = [
     "label_key",
 ]
 
-LABEL_VERSION = "2"  # bump when caging_set or the feature/label encoding change their output
+LABEL_VERSION = "3"  # bump when caging_set or the feature/label encoding change their output
 LABEL_SCHEMA = 1  # the JSON layout of a cached label
 
 
@@ -88,7 +88,7 @@ class LabelSettings:
 class Label:
     """The exact label of one canonical polygon.
 
-    ``x`` (m_x,) feature; ``y`` (4 + m_y,) label or None without a cage; ``X0`` (x mm, y mm, theta rad)
+    ``x`` (m_x,) feature; ``y`` (5 + m_y,) label or None without a cage; ``X0`` (x mm, y mm, theta rad)
     of the primary basin in the canonical frame; ``section`` its pieces, each a tuple (exterior,
     *holes) of (K, 2) [x mm, theta rad]; ``encoding_iou`` the IoU of decode(y) with the section in the
     normalised plane (None without a cage); ``grid_shape`` the grid actually used.

@@ -27,7 +27,7 @@ def test_views_carry_feature_label_flag_and_hash(paper_kb: KnowledgeBase) -> Non
         assert view.x.shape == (m_x,)
         assert (view.y is not None) == view.caged
         if view.y is not None:
-            assert view.y.shape == (4 + m_y,)
+            assert view.y.shape == (5 + m_y,)
         assert view.content_hash == label_key(view.polygon_mm, paper_kb.settings)
         # the polygon is canonical: centroid at the origin, canonical axis on +x (the principal axis, or
         # for a hexagon the harmonic axis; a disc has neither and keeps alpha = 0)
@@ -38,7 +38,7 @@ def test_views_carry_feature_label_flag_and_hash(paper_kb: KnowledgeBase) -> Non
         assert view.T_table_mesh is not None and view.T_table_mesh.shape == (4, 4)
     X, Y, w = paper_kb.training_arrays("piston")
     n = sum(v.caged for v in paper_kb.object("piston").views)
-    assert X.shape == (n, m_x) and Y.shape == (n, 4 + m_y) and w.shape == (n,)
+    assert X.shape == (n, m_x) and Y.shape == (n, 5 + m_y) and w.shape == (n,)
 
 
 def test_warm_build_is_read_from_the_cache(

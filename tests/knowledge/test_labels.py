@@ -69,7 +69,7 @@ def test_labels_hold_feature_label_and_flag() -> None:
     square, *_, knife = compute_labels(
         [POLYGONS[0], POLYGONS[-1]], COARSE, cache_dir=None, workers=1, progress=False
     )
-    assert square.caged and square.y is not None and square.y.shape == (4 + COARSE.m_y,)
+    assert square.caged and square.y is not None and square.y.shape == (5 + COARSE.m_y,)
     assert square.x.shape == (COARSE.m_x,) and square.grid_shape == COARSE_GRID
     assert square.encoding_iou is not None and 0.9 < square.encoding_iou <= 1.0
     assert square.depth is not None and square.depth > 0

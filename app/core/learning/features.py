@@ -12,12 +12,14 @@ Feature x (length ``m_x``): the radial extent rho(phi_j) / l of the canonical po
 m_x, rho the outermost boundary crossing of the ray from the centroid (what g sees at x = y = 0) and
 l = sqrt(area). Rays that miss the polygon (a centroid outside a C shape, looking away) give 0.
 
-Label y (length 4 + ``m_y``): the primary caging section (in the canonical frame) in the scaled plane
+Label y (length 5 + ``m_y``): the primary caging section (in the canonical frame) in the scaled plane
 
     (u, v) = (x / l, THETA_SCALE * theta),  THETA_SCALE = 1/2,
 
-as (x0 / l, theta0, du, dv, r_1 .. r_my): the stable grasp, then the radii of the section around its
-centre (u_c, v_c) = (x0 / l + du, THETA_SCALE theta0 + dv) at the angles psi_j = 2 pi j / m_y of the
+as (x0 / l, theta0, du, dv, y0 / l, r_1 .. r_my): the stable grasp in the section's plane, the offset
+of the section's centre, the plane y = y0 of the section (SPEC §6 leaves y0 out, but a gripper pose needs
+it: it is 0 only for objects symmetric about their canonical axis), then the radii of the section around
+its centre (u_c, v_c) = (x0 / l + du, THETA_SCALE theta0 + dv) at the angles psi_j = 2 pi j / m_y of the
 scaled plane. The centre is the section's area centroid when that lies inside it, else X0 itself
 (du = dv = 0). SPEC §6 takes the radii around X0; X0 often sits near the edge of its section (the basin's
 deepest point need not be central in the y0 plane), and rays from there see almost nothing of the far
@@ -79,7 +81,7 @@ __all__ = [
 DEFAULT_M_X = 24
 DEFAULT_M_Y = 16
 THETA_SCALE = 0.5  # v = THETA_SCALE * theta in the label's scaled plane (see the module docstring)
-LABEL_HEAD = 4  # x0 / l, theta0, du, dv: the numbers before the radii
+LABEL_HEAD = 5  # x0 / l, theta0, du, dv, y0 / l: the numbers before the radii
 
 
 def _check_count(value: int, name: str, minimum: int = 3) -> int:
@@ -199,9 +201,10 @@ def encode_label(
     scale_mm: float,
     centre: tuple[float, float],
     m_y: int = DEFAULT_M_Y,
+    y0_mm: float = 0.0,
 ) -> FloatArray:
     """Label y of a caging section (SPEC §6, centred radii: module docstring):
-    (x0 / l, theta0, du, dv, r_1 .. r_my).
+    (x0 / l, theta0, du, dv, y0 / l, r_1 .. r_my).
 
     Parameters
     ----------
@@ -214,24 +217,28 @@ def encode_label(
         The stable grasp X0 of the section (its y0 is the section's plane).
     m_y : int
         Number of radii.
+    y0_mm : float
+        The y of the section's plane (of X0).
 
     Returns
     -------
-    (4 + m_y,) float64: x0 / l, theta0 (rad), the centre's offset (du, dv) from X0 and r_j >= 0, all in
-    the scaled plane (x / l, THETA_SCALE theta), r_j at psi_j = 2 pi j / m_y about the centre.
+    (5 + m_y,) float64: x0 / l, theta0 (rad), the centre's offset (du, dv) from X0 in the scaled plane
+    (x / l, THETA_SCALE theta), y0 / l, and r_j >= 0 at psi_j = 2 pi j / m_y about the centre.
     """
     m_y = _check_count(m_y, "m_y")
     scale = _check_scale(scale_mm)
     x0, theta0 = (float(v) for v in centre)
     if not (math.isfinite(x0) and math.isfinite(theta0)):
         raise InvalidInputError(f"centre must be finite (x0 mm, theta0 rad), got {centre!r}")
+    if not math.isfinite(y0_mm):
+        raise InvalidInputError(f"y0_mm must be finite, got {y0_mm!r}")
     ring = _outer_ring(section, np.array([x0, theta0]))
     scaled = np.stack([ring[:, 0] / scale, THETA_SCALE * ring[:, 1]], axis=1)
     stable = np.array([x0 / scale, THETA_SCALE * theta0])
     centroid = polygon_centroid(scaled) if abs(polygon_area(scaled)) > 0 else stable
     middle = centroid if _inside(scaled, centroid) else stable
     radii = radial_extent(scaled, ray_angles(m_y), middle)
-    return np.concatenate([[x0 / scale, theta0], middle - stable, radii])
+    return np.concatenate([[x0 / scale, theta0], middle - stable, [y0_mm / scale], radii])
 
 
 def encode_caging(result: CagingResult, m_y: int = DEFAULT_M_Y) -> FloatArray | None:
@@ -242,15 +249,15 @@ def encode_caging(result: CagingResult, m_y: int = DEFAULT_M_Y) -> FloatArray | 
     """
     if result.status is not CageStatus.CAGED or result.section is None or result.primary is None:
         return None
-    x0, _, theta0 = result.primary.X0
-    return encode_label(result.section, result.scale_mm, (x0, theta0), m_y)
+    x0, y0, theta0 = result.primary.X0
+    return encode_label(result.section, result.scale_mm, (x0, theta0), m_y, y0_mm=y0)
 
 
 def _check_label(y: ArrayLike) -> FloatArray:
     label = np.asarray(y, dtype=np.float64)
     if label.ndim != 1 or len(label) < LABEL_HEAD + 3 or not np.isfinite(label).all():
         raise InvalidInputError(
-            f"y must be a finite (4 + m_y,) label with m_y >= 3, got shape {label.shape}"
+            f"y must be a finite (5 + m_y,) label with m_y >= 3, got shape {label.shape}"
             + ("" if label.ndim != 1 or len(label) < LABEL_HEAD + 3 else " with non-finite values")
         )
     return label
@@ -260,6 +267,11 @@ def label_centre(y: ArrayLike, scale_mm: float) -> tuple[float, float]:
     """(x0 mm, theta0 rad) of a label."""
     label = _check_label(y)
     return float(label[0]) * _check_scale(scale_mm), float(label[1])
+
+
+def label_y0(y: ArrayLike, scale_mm: float) -> float:
+    """y0 mm of a label: the plane of its section."""
+    return float(_check_label(y)[4]) * _check_scale(scale_mm)
 
 
 def label_radii(y: ArrayLike) -> FloatArray:

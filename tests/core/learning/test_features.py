@@ -26,6 +26,7 @@ from app.core.learning.features import (
     feature_x,
     label_centre,
     label_radii,
+    label_y0,
     radial_extent,
     ray_angles,
     section_to_input,
@@ -134,19 +135,19 @@ def test_decode_then_encode_is_the_identity_on_regular_sections() -> None:
         radius = rng.uniform(0.05, 0.4)
         offset = rng.uniform(-0.5, 0.5, 2) * radius
         y = np.concatenate(
-            [[rng.uniform(-0.3, 0.3), rng.uniform(-0.7, 0.7)], offset, np.full(DEFAULT_M_Y, radius)]
+            [[rng.uniform(-0.3, 0.3), rng.uniform(-0.7, 0.7)], offset, [0.1], np.full(DEFAULT_M_Y, radius)]
         )
         polygon = decode_label(y, scale)
         assert polygon.shape == (DEFAULT_M_Y, 2)
         x0, theta0 = label_centre(y, scale)
-        again = encode_label(polygon, scale, (x0, theta0))
+        again = encode_label(polygon, scale, (x0, theta0), y0_mm=label_y0(y, scale))
         np.testing.assert_allclose(again, y, atol=1e-12)
 
 
 def test_decode_scales_x_by_l_and_theta_by_the_plane() -> None:
     m, scale = 4, 50.0
     du, dv = 0.05, -0.02
-    y = np.array([0.1, 0.2, du, dv, 0.3, 0.3, 0.3, 0.3])
+    y = np.array([0.1, 0.2, du, dv, 0.0, 0.3, 0.3, 0.3, 0.3])
     polygon = decode_label(y, scale)
     # about the centre (u, v) = (x0 / l + du, THETA_SCALE theta0 + dv): psi = 0 adds 0.3 to u, psi = pi/2
     # adds 0.3 to v; then x = l u and theta = v / THETA_SCALE
@@ -156,12 +157,12 @@ def test_decode_scales_x_by_l_and_theta_by_the_plane() -> None:
 
 
 def test_negative_predicted_radii_are_clipped() -> None:
-    y = np.array([0.0, 0.0, 0.0, 0.0, -0.1, 0.2, 0.2, -0.3])
+    y = np.array([0.0, 0.0, 0.0, 0.0, 0.0, -0.1, 0.2, 0.2, -0.3])
     np.testing.assert_array_equal(label_radii(y), [0.0, 0.2, 0.2, 0.0])
     assert decode_label(y, 10.0)[0] == pytest.approx([0.0, 0.0])
 
 
-@pytest.mark.parametrize("bad", [np.zeros(6), np.zeros((2, 8)), np.array([0, 0, 0, 0, 1, 1, np.nan])])
+@pytest.mark.parametrize("bad", [np.zeros(7), np.zeros((2, 8)), np.array([0, 0, 0, 0, 0, 1, 1, np.nan])])
 def test_malformed_labels_are_refused(bad: np.ndarray) -> None:
     with pytest.raises(InvalidInputError, match="y must be"):
         decode_label(bad, 10.0)
@@ -169,7 +170,7 @@ def test_malformed_labels_are_refused(bad: np.ndarray) -> None:
 
 def test_bad_scale_is_refused() -> None:
     with pytest.raises(InvalidInputError, match="scale_mm"):
-        decode_label(np.ones(8), 0.0)
+        decode_label(np.ones(9), 0.0)
 
 
 def test_non_star_section_is_replaced_by_its_radial_hull() -> None:
@@ -179,7 +180,7 @@ def test_non_star_section_is_replaced_by_its_radial_hull() -> None:
     ring = np.c_[u_shape[:, 0], u_shape[:, 1] / THETA_SCALE]  # (x mm with l = 1, theta)
     y = encode_label(ring, 1.0, (0.0, 0.0), m_y=4)
     np.testing.assert_allclose(y[2:4], [0.0, 0.0])  # the centroid (0, -1/7) is not inside: no offset
-    np.testing.assert_allclose(y[4:], [2.0, 0.0, 2.0, 2.0])  # the ray into the bay misses: 0 there
+    np.testing.assert_allclose(y[5:], [2.0, 0.0, 2.0, 2.0])  # the ray into the bay misses: 0 there
 
 
 def test_radii_are_taken_about_the_centroid_when_x0_is_at_the_edge() -> None:
@@ -188,8 +189,8 @@ def test_radii_are_taken_about_the_centroid_when_x0_is_at_the_edge() -> None:
     square = np.array([[0, -1], [2, -1], [2, 1], [0, 1]], float)
     ring = np.c_[square[:, 0], square[:, 1] / THETA_SCALE]
     y = encode_label(ring, 1.0, (0.0, 0.0), m_y=4)
-    np.testing.assert_allclose(y[:4], [0.0, 0.0, 1.0, 0.0])
-    np.testing.assert_allclose(y[4:], [1.0, 1.0, 1.0, 1.0])
+    np.testing.assert_allclose(y[:5], [0.0, 0.0, 1.0, 0.0, 0.0])
+    np.testing.assert_allclose(y[5:], [1.0, 1.0, 1.0, 1.0])
     np.testing.assert_allclose(decode_label(y, 1.0)[:, 0], [2.0, 1.0, 0.0, 1.0])
 
 
@@ -198,9 +199,10 @@ def test_encode_picks_the_piece_that_holds_x0() -> None:
     assert result.section is not None and result.primary is not None
     x0, _, theta0 = result.primary.X0
     y = encode_caging(result)
-    assert y is not None and y.shape == (4 + DEFAULT_M_Y,)
+    assert y is not None and y.shape == (5 + DEFAULT_M_Y,)
     assert label_centre(y, result.scale_mm) == pytest.approx((x0, theta0))
-    assert np.all(y[4:] > 0)  # the centre lies inside the encoded piece: every ray meets its boundary
+    assert label_y0(y, result.scale_mm) == pytest.approx(result.primary.X0[1])
+    assert np.all(y[5:] > 0)  # the centre lies inside the encoded piece: every ray meets its boundary
 
 
 def test_no_cage_has_no_label() -> None:
