@@ -1,0 +1,193 @@
+"""One silhouette against many stored views: a cheap shortlist, then full matching (SPEC §5-6).
+
+The cascade:
+
+1. cheap distance to every stored view at once: Belongie's nearest-neighbour shape-context cost,
+   with the chi-square replaced by the squared Hellinger distance h(a, b) = 1 - sum sqrt(a b)
+   (for normalised histograms). h is a dot product of square-rooted histograms, so the costs of the
+   query against all N views are one matrix product, and h <= chi-square <= 2 h bin by bin sum, so
+   it ranks like the chi-square. No warp, no assignment.
+2. full ``match`` (correspondences, TPS, d_p) on the ``shortlist`` views with the lowest cheap
+   distance; the others are not matched.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from app.core.shape.descriptor import ShapeDescriptor, mirrored
+from app.core.shape.matching import ShapeMatch, match
+from app.core.shape.settings import ShapeContextSettings
+from app.errors import InvalidInputError
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["DEFAULT_SHORTLIST", "IndexHit", "ShapeIndex"]
+
+DEFAULT_SHORTLIST = 50
+# views per matrix product: 2 orientations x 256 views x 100 x 100 points of float32 is 20 MB
+_CHUNK_VIEWS = 256
+
+
+@dataclass(frozen=True)
+class IndexHit:
+    """One stored view in a query's ranking.
+
+    Attributes
+    ----------
+    index : int
+        Position of the view in the index (the order of the descriptors it was built from).
+    distance : float
+        d_p of the full match, +inf for a view outside the shortlist (never fully matched).
+    cheap_distance : float
+        The shortlist distance (Hellinger nearest-neighbour cost, in [0, 2]); computed for every view.
+    match : ShapeMatch or None
+        The full match, for shortlisted views.
+    """
+
+    index: int
+    distance: float
+    cheap_distance: float
+    match: ShapeMatch | None
+
+
+class ShapeIndex:
+    """Stored views' descriptors, stacked once for fast queries.
+
+    Parameters
+    ----------
+    descriptors : sequence of ShapeDescriptor
+        The stored views, all described with ``settings``; at least one.
+    settings : ShapeContextSettings, optional
+        Defaults to ``ShapeContextSettings()``.
+    """
+
+    def __init__(self, descriptors: Sequence[ShapeDescriptor], settings: ShapeContextSettings | None = None):
+        self.settings = ShapeContextSettings() if settings is None else settings
+        views = tuple(descriptors)
+        if not views:
+            raise InvalidInputError("descriptors must hold at least one ShapeDescriptor, got none")
+        key = self.settings.descriptor_key()
+        for k, d in enumerate(views):
+            if not isinstance(d, ShapeDescriptor):
+                raise InvalidInputError(f"descriptors[{k}] must be a ShapeDescriptor, got {type(d).__name__}")
+            if d.key != key:
+                raise InvalidInputError(
+                    f"descriptors[{k}] was described with other settings ({d.key}) than {key}"
+                )
+        self.descriptors = views
+        # (K, N n) float32: a query's Bhattacharyya coefficients against every stored point are one
+        # matrix product; single precision halves the memory traffic of this (memory-bound) stage,
+        # and its 1e-7 rounding does not matter for a shortlist
+        stacked = np.concatenate([d.sqrt_histograms for d in views], axis=0)
+        self._flat = np.ascontiguousarray(stacked.T, dtype=np.float32)
+        self._flat.setflags(write=False)
+
+    def __len__(self) -> int:
+        return len(self.descriptors)
+
+    @property
+    def size(self) -> int:
+        """Number of stored views."""
+        return len(self.descriptors)
+
+    def cheap_distances(self, descriptor: ShapeDescriptor) -> FloatArray:
+        """(N,) shortlist distance of ``descriptor`` to every view (with mirror: the better of the two)."""
+        self._check(descriptor)
+        queries = [descriptor.sqrt_histograms]
+        if self.settings.mirror:
+            queries.append(mirrored(descriptor, self.settings).sqrt_histograms)
+        q = np.concatenate(queries, axis=0).astype(np.float32)
+        r, n = len(queries), self.settings.n_points
+        out = np.empty(len(self))
+        for start in range(0, len(self), _CHUNK_VIEWS):
+            stop = min(len(self), start + _CHUNK_VIEWS)
+            # bc[o, i, v, j] = sum_k sqrt(q_ik s_jk) for query orientation o and point j of view v
+            bc = (q @ self._flat[:, start * n : stop * n]).reshape(r, n, stop - start, n)
+            # nearest neighbour = largest coefficient; h = 1 - bc, clipped against rounding above 1
+            near_q = np.maximum(1.0 - bc.max(axis=3), 0.0).mean(axis=1)  # (r, B)
+            near_v = np.maximum(1.0 - bc.max(axis=1), 0.0).mean(axis=2)  # (r, B)
+            out[start:stop] = (near_q + near_v).min(axis=0)
+        return out
+
+    def _check(self, descriptor: ShapeDescriptor) -> None:
+        if not isinstance(descriptor, ShapeDescriptor):
+            raise InvalidInputError(f"descriptor must be a ShapeDescriptor, got {type(descriptor).__name__}")
+        if descriptor.key != self.settings.descriptor_key():
+            raise InvalidInputError(
+                f"descriptor was described with other settings ({descriptor.key}) than the index's "
+                f"({self.settings.descriptor_key()})"
+            )
+
+    def query(self, descriptor: ShapeDescriptor, shortlist: int | None = DEFAULT_SHORTLIST) -> list[IndexHit]:
+        """Rank every stored view by its similarity to ``descriptor``.
+
+        Parameters
+        ----------
+        descriptor : ShapeDescriptor
+            The query, described with the index's settings. It is ``a`` of ``match(a, view)``: the
+            query is warped onto each view.
+        shortlist : int or None
+            How many views (lowest cheap distance) get the full match; None matches every view
+            (exhaustive, the cheap stage only fills ``cheap_distance``).
+
+        Returns
+        -------
+        list of IndexHit, one per stored view
+            The fully matched views first by increasing d_p, then the rest by increasing cheap
+            distance; ties by index.
+        """
+        if shortlist is not None and (
+            isinstance(shortlist, bool) or not isinstance(shortlist, int) or shortlist < 1
+        ):
+            raise InvalidInputError(f"shortlist must be a positive integer or None, got {shortlist!r}")
+        cheap = self.cheap_distances(descriptor)
+        order = np.argsort(cheap, kind="stable")
+        chosen = order if shortlist is None else order[:shortlist]
+        matched = {int(i): match(descriptor, self.descriptors[int(i)], self.settings) for i in chosen}
+        hits = [
+            IndexHit(
+                index=i,
+                distance=matched[i].distance if i in matched else np.inf,
+                cheap_distance=float(cheap[i]),
+                match=matched.get(i),
+            )
+            for i in range(len(self))
+        ]
+        hits.sort(key=lambda h: (h.distance, h.cheap_distance, h.index))
+        return hits
+
+    def distance_row(self, i: int, shortlist: int | None = DEFAULT_SHORTLIST) -> FloatArray:
+        """Ranking values of stored view ``i`` (as the query) against every view, for retrieval scores.
+
+        Parameters
+        ----------
+        i : int
+            The query's position in the index.
+        shortlist : int or None
+            As in ``query``.
+
+        Returns
+        -------
+        (N,) float64
+            d_p for the fully matched views. A view outside the shortlist gets
+            1 + (largest d_p of the row) + its cheap distance: not a distance, but a value that sorts
+            after every matched view and among the unmatched in the order of the cheap stage, so a
+            bull's-eye over a short shortlist is not decided by file order.
+        """
+        if isinstance(i, bool) or not isinstance(i, int | np.integer) or not 0 <= i < len(self):
+            raise InvalidInputError(f"i must be an index in [0, {len(self)}), got {i!r}")
+        hits = self.query(self.descriptors[int(i)], shortlist)
+        row = np.empty(len(self))
+        matched = [h for h in hits if h.match is not None]
+        for h in matched:
+            row[h.index] = h.distance
+        ceiling = 1.0 + max(h.distance for h in matched)
+        for h in hits:
+            if h.match is None:
+                row[h.index] = ceiling + h.cheap_distance
+        return row
