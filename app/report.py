@@ -11,16 +11,23 @@ from typing import Any
 import numpy as np
 
 from app.core.caging import Basin, BasinFamily, CagingResult, Section
-from app.core.geometry import FloatArray, polygon_area
+from app.core.geometry import FloatArray, as_polygon, polygon_area, polygon_centroid
+from app.core.learning.zero_shot import LearnedCaging
 from app.core.pins import PinConfiguration
 from app.core.vision.pipeline import ImageSilhouette
 
 __all__ = [
+    "add_learned",
     "caging_document",
     "caging_set_document",
+    "learned_caging_set_document",
+    "learned_document",
+    "section_iou",
     "silhouette_document",
     "summary_lines",
 ]
+
+TOP_SIMILARITIES = 5
 
 Json = dict[str, Any]
 
@@ -245,4 +252,96 @@ def silhouette_document(found: ImageSilhouette) -> Json:
         "method": found.segmentation.method,
         "frames": "polygon_mm: x = u mm_per_px, y = -v mm_per_px (image u right, v down; y up)",
         "timings_ms": {k: round(v, 3) for k, v in found.timings_ms.items()},
+    }
+
+
+def learned_caging_set_document(learned: LearnedCaging) -> Json:
+    """The caging-set object of a prediction: the analytic one's keys; what the model does not predict
+    (basin volume, spill depth) is null."""
+    x0, y0, theta0 = learned.stable_config
+    return {
+        "status": "caged",
+        "reason": "predicted by the model"
+        + (": no stored view is similar, the nearest object's code was used" if learned.extrapolated else ""),
+        "polygon": _ring(learned.polygon),
+        "area": _r(learned.area),
+        "volume": None,
+        "stable_config": _config((x0, y0, theta0)),
+        "spill_depth": None,
+        "extrapolated": learned.extrapolated,
+    }
+
+
+def _similarities(version: str, learned: LearnedCaging, task_names: tuple[str, ...]) -> Json:
+    return {
+        "model_version": version,
+        "top": [
+            {"task": s.task, "view": s.view, "score": _r(s.score), "distance": _r(s.distance)}
+            for s in learned.similarities[:TOP_SIMILARITIES]
+        ],
+        "weights": {
+            name: _r(w) for name, w in zip(task_names, learned.weights / learned.weights.sum(), strict=True)
+        },
+    }
+
+
+def section_iou(pieces: list[FloatArray], predicted: FloatArray, scale_mm: float) -> float:
+    """IoU of two caging sections in the normalised plane (x / l, theta) (SPEC §3), the best over
+    shifts of theta by whole turns (the two may be unwrapped about different angles)."""
+    import shapely
+
+    def norm(ring: FloatArray, shift: float = 0.0) -> Any:
+        return shapely.Polygon(np.c_[ring[:, 0] / scale_mm, ring[:, 1] + shift]).buffer(0)
+
+    truth = shapely.union_all([norm(p) for p in pieces])
+    best = 0.0
+    for turns in (-1, 0, 1):
+        guess = norm(predicted, 2 * math.pi * turns)
+        union = truth.union(guess).area
+        if union > 0:
+            best = max(best, truth.intersection(guess).area / union)
+    return best
+
+
+def add_learned(
+    doc: Json, result: CagingResult, version: str, learned: LearnedCaging, load_ms: float
+) -> None:
+    """Add the learned set, the similarities and their agreement with the exact set to ``doc``."""
+    doc["model_version"] = version
+    doc["caging_set"]["learned"] = learned_caging_set_document(learned)
+    doc["similarities"] = _similarities(version, learned, learned.task_names)
+    if result.section is not None:
+        pieces = [p.exterior for p in result.section.pieces]
+        doc["agreement"] = {
+            "iou": _r(section_iou(pieces, learned.polygon, result.scale_mm)),
+            "plane": "x/l, theta",
+        }
+    else:
+        doc["agreement"] = {"iou": 0.0, "plane": "x/l, theta", "note": "no exact cage"}
+    timings = doc["timings_ms"]
+    learned_ms = {f"learned_{k}": round(v, 3) for k, v in learned.timings_ms.items()}
+    timings.update({"load_model": round(load_ms, 3), **learned_ms})
+    timings["total"] = round(timings["total"] + load_ms + sum(learned.timings_ms.values()), 3)
+
+
+def learned_document(points: Any, version: str, learned: LearnedCaging, pin_radius: float) -> Json:
+    """The result document of a learned-only run: no grid, no basins; pin configurations need the
+    exact landscape to check their squeeze and are left to the analytic method."""
+    polygon = as_polygon(points)
+    centroid = polygon_centroid(polygon)
+    return {
+        "object": {
+            "polygon_mm": _ring(polygon),
+            "centroid_mm": [_r(c) for c in centroid],
+            "area_mm2": _r(abs(polygon_area(polygon))),
+        },
+        "pin_radius_mm": pin_radius,
+        "model_version": version,
+        "caging_set": {"learned": learned_caging_set_document(learned)},
+        "similarities": _similarities(version, learned, learned.task_names),
+        "pin_configurations": [],
+        "timings_ms": {k: round(v, 3) for k, v in learned.timings_ms.items()}
+        | {"total": round(sum(learned.timings_ms.values()), 3)},
+        "frames": "X = (x, y, theta): object pose in the gripper frame, p_gripper = R(theta) p + (x, y); "
+        "object frame = input axes, origin at the area centroid (object.centroid_mm)",
     }

@@ -95,7 +95,7 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(
         (["cage", "{ex}", "--grid", "81", "81", "181"], "even theta count"),
         (["cage", "{ex}", "--pin-radius", "-1"], "--pin-radius"),
         (["cage", "{ex}", "--plot", "/no/such/dir/p.png"], "does not exist"),
-        (["cage", "{ex}", "--method", "learned"], "--method"),
+        (["cage", "{ex}", "--method", "guessed"], "--method"),
         (["cage", "{ex}", "--grid", "2001", "2001", "2000"], "limit of"),
         (["cage", "{ex}", "--grid", "99999999999999999999", "5", "8"], "limit of"),
         (["cage", "{ex}", "--pin-radius", "1e308"], "pin_radius"),
@@ -188,7 +188,7 @@ def test_cage_accepts_an_image(tmp_path: Path, capsys: pytest.CaptureFixture[str
         (b"", "not JSON"),
         (b"hello, this is not a png\n", "not JSON"),
         (b"\x89PNG\r\n\x1a\n" + b"\x00" * 10, "truncated or corrupt PNG"),
-        (b"GIF89a" + b"\x00" * 20, "not JSON"),
+        (b"GIF89a" + b"\x00" * 20, "corrupt GIF"),
     ],
 )
 def test_bad_images_exit_2(

@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike
 
 from app.core.geometry import CanonicalFrame, FloatArray
 from app.core.learning.features import DEFAULT_M_X, DEFAULT_M_Y, canonical_polygon
+from app.errors import InvalidInputError
 from app.knowledge.labels import Label, LabelSettings, compute_labels, default_cache_dir
 from app.knowledge.meshes import ObjectSpec, builtin_objects
 from app.knowledge.views import (
@@ -337,7 +338,7 @@ def _pending_from_polygons(
     probabilities: Sequence[float] | None,
 ) -> _PendingObject:
     if not polygons:
-        raise ValueError(f"object {name!r} has no views")
+        raise InvalidInputError(f"object {name!r} has no views")
     weights = np.ones(len(polygons)) if probabilities is None else np.asarray(probabilities, dtype=np.float64)
     if (
         weights.shape != (len(polygons),)
@@ -345,7 +346,9 @@ def _pending_from_polygons(
         or np.any(weights < 0)
         or weights.sum() <= 0
     ):
-        raise ValueError(f"object {name!r}: probabilities must be {len(polygons)} numbers >= 0, not all 0")
+        raise InvalidInputError(
+            f"object {name!r}: probabilities must be {len(polygons)} numbers >= 0, not all 0"
+        )
     weights = weights / weights.sum()
     views = []
     for k, (points, p) in enumerate(zip(polygons, weights, strict=True)):
@@ -415,7 +418,7 @@ def _pending_builtin(
 def _load_mesh(path: Path) -> trimesh.Trimesh:
     loaded: Any = trimesh.load(str(path), force="mesh")
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise ValueError(f"{path}: no triangle mesh in the file")
+        raise InvalidInputError(f"{path}: no triangle mesh in the file")
     return loaded
 
 
@@ -427,22 +430,22 @@ def _polygons_from_json(path: Path) -> tuple[str, str, list[Any], list[float] | 
     """
     doc = json.loads(path.read_text(encoding="utf-8"))
     if not isinstance(doc, dict):
-        raise ValueError(f"{path}: expected a JSON object")
+        raise InvalidInputError(f"{path}: expected a JSON object")
     name = str(doc.get("name", path.stem))
     description = str(doc.get("description", ""))
     if "views" in doc:
         views = doc["views"]
         if not isinstance(views, list) or not all(isinstance(v, dict) and "polygon_mm" in v for v in views):
-            raise ValueError(f"{path}: 'views' must be a list of objects with 'polygon_mm'")
+            raise InvalidInputError(f"{path}: 'views' must be a list of objects with 'polygon_mm'")
         polygons = [v["polygon_mm"] for v in views]
         has_p = [("probability" in v) for v in views]
         if any(has_p) and not all(has_p):
-            raise ValueError(f"{path}: give a probability for every view or for none")
+            raise InvalidInputError(f"{path}: give a probability for every view or for none")
         probabilities = [float(v["probability"]) for v in views] if all(has_p) else None
         return name, description, polygons, probabilities
     if "points" in doc:
         return name, description, [doc["points"]], None
-    raise ValueError(f"{path}: expected 'views' or 'points'")
+    raise InvalidInputError(f"{path}: expected 'views' or 'points'")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -538,7 +541,7 @@ def knowledge_base_from_folder(
             pending.append(_pending_from_polygons(obj_name, description, str(path), polygons, probabilities))
     names = [p.name for p in pending]
     if len(set(names)) != len(names):
-        raise ValueError(f"{root}: object names must be unique, got {sorted(names)}")
+        raise InvalidInputError(f"{root}: object names must be unique, got {sorted(names)}")
     t1 = time.perf_counter()
     settings = LabelSettings(pin_radius_mm, grid_shape, m_x, m_y)
     objects = _label_objects(pending, settings, cache_dir=cache, workers=workers, progress=progress)
@@ -586,7 +589,7 @@ def build_knowledge_base(
     if isinstance(name, Path) or name not in BUILTIN:
         folder = Path(name)
         if not folder.is_dir():
-            raise ValueError(
+            raise InvalidInputError(
                 f"knowledge base must be one of {', '.join(BUILTIN)} or a folder, got {str(name)!r}"
             )
         return knowledge_base_from_folder(
@@ -607,7 +610,7 @@ def build_knowledge_base(
     if objects is not None:
         unknown = sorted(set(objects) - {s.name for s in specs})
         if unknown:
-            raise ValueError(f"no objects {unknown} in the built-in set {name!r}")
+            raise InvalidInputError(f"no objects {unknown} in the built-in set {name!r}")
         specs = [s for s in specs if s.name in set(objects)]
     t1 = time.perf_counter()
     pending = _pending_builtin(

@@ -38,6 +38,7 @@ from shapely.geometry import Polygon
 from app.core.caging import CageStatus, caging_set
 from app.core.geometry import FloatArray
 from app.core.learning.features import DEFAULT_M_X, DEFAULT_M_Y, decode_label, encode_caging, feature_x
+from app.errors import InvalidInputError
 from app.knowledge.progress import Progress
 
 __all__ = [
@@ -212,7 +213,7 @@ def _to_json(label: Label) -> dict[str, Any]:
 def _array(values: Any, width: int | None = None) -> FloatArray:
     arr = np.asarray(values, dtype=np.float64)
     if width is not None and (arr.ndim != 2 or arr.shape[1] != width):
-        raise ValueError(f"expected (K, {width}) values, got {arr.shape}")
+        raise InvalidInputError(f"expected (K, {width}) values, got {arr.shape}")
     return arr
 
 
@@ -222,11 +223,11 @@ def _optional(value: Any) -> float | None:
 
 def _from_json(doc: dict[str, Any]) -> Label:
     if doc.get("schema_version") != LABEL_SCHEMA or doc.get("label_version") != LABEL_VERSION:
-        raise ValueError("other schema or label version")
+        raise InvalidInputError("other schema or label version")
     X0 = doc["X0"]
     grid = tuple(int(v) for v in doc["grid_shape"])
     if len(grid) != 3:
-        raise ValueError("grid_shape must have 3 entries")
+        raise InvalidInputError("grid_shape must have 3 entries")
     return Label(
         key=str(doc["key"]),
         status=str(doc["status"]),
@@ -296,7 +297,7 @@ def resolve_workers(workers: int | None) -> int:
     if workers is None or workers == 0:
         return max(1, os.cpu_count() or 1)
     if workers < 0:
-        raise ValueError(f"workers must be >= 0 or None, got {workers!r}")
+        raise InvalidInputError(f"workers must be >= 0 or None, got {workers!r}")
     return int(workers)
 
 

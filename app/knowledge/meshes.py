@@ -34,6 +34,8 @@ from numpy.typing import NDArray
 from shapely.geometry import Point, Polygon
 from shapely.ops import unary_union
 
+from app.errors import InvalidInputError
+
 FloatArray = NDArray[np.float64]
 
 __all__ = [
@@ -170,7 +172,7 @@ def _handle(
     )
     shape = outer.difference(inner).intersection(outside_wall)
     if shape.geom_type != "Polygon":  # pragma: no cover - the parameters above always give one piece
-        raise ValueError(f"handle outline is a {shape.geom_type}")
+        raise InvalidInputError(f"handle outline is a {shape.geom_type}")
     slab = trimesh.creation.extrude_polygon(shape, thickness)
     # polygon (x, z) in the xy plane -> the xz plane; the extrusion (+z) becomes -y, then centre it
     return _moved(slab, _rx(math.pi / 2), (0.0, thickness / 2, 0.0))

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from app.core.geometry import FloatArray, as_polygon, rotation
+from app.errors import InvalidInputError
 
 __all__ = ["DEFAULT_SPAN_PX", "RenderedView", "render_view"]
 
@@ -85,7 +86,7 @@ def render_view(
         digits = 2 - math.floor(math.log10(raw))
         mm_per_px = round(raw, digits)
     if not (math.isfinite(mm_per_px) and mm_per_px > 0):
-        raise ValueError(f"mm_per_px must be a number > 0, got {mm_per_px!r}")
+        raise InvalidInputError(f"mm_per_px must be a number > 0, got {mm_per_px!r}")
     px = np.stack([poly[:, 0] / mm_per_px, -poly[:, 1] / mm_per_px], axis=1)
     lo, hi = px.min(axis=0), px.max(axis=0)
     width = math.ceil(hi[0] - lo[0]) + 2 * MARGIN_PX

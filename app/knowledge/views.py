@@ -27,6 +27,7 @@ from shapely.geometry import Polygon
 
 from app.core.geometry import FloatArray, as_polygon, rotation
 from app.core.learning.features import canonical_polygon, radial_extent, ray_angles
+from app.errors import InvalidInputError
 
 __all__ = [
     "DEFAULT_MERGE_IOU",
@@ -175,7 +176,7 @@ def mesh_views(
         redistributed here: ``MeshView.probability`` is trimesh's).
     """
     if not 0.0 < merge_iou <= 1.0:
-        raise ValueError(f"merge_iou must be in (0, 1], got {merge_iou!r}")
+        raise InvalidInputError(f"merge_iou must be in (0, 1], got {merge_iou!r}")
     transforms, probabilities = trimesh.poses.compute_stable_poses(mesh)
     order = np.argsort(-np.asarray(probabilities), kind="stable")
     groups: list[_Group] = []

@@ -1,0 +1,161 @@
+"""`cagenet cage`: the caging set and pin configurations of a polygon or of the object in an image."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Any
+
+from app.cli.common import (
+    IMAGE_MAGIC,
+    add_image_options,
+    image_silhouette,
+    non_negative,
+    positive_int,
+    read_bytes,
+    shape_points,
+    writable_target,
+)
+from app.errors import InvalidInputError
+
+
+def register(sub: Any) -> None:
+    cage = sub.add_parser("cage", help="caging set and pin configurations of a polygon (mm)")
+    cage.add_argument("shape", help='SHAPE.json ({"points": [[x_mm, y_mm], ...]}) or an image of the object')
+    cage.add_argument("--pin-radius", type=non_negative, default=0.0, metavar="MM")
+    cage.add_argument(
+        "--grid",
+        type=positive_int,
+        nargs=3,
+        metavar=("NX", "NY", "NT"),
+        help="configuration grid (default: 81 81 180, refined in x/y for thin objects)",
+    )
+    cage.add_argument(
+        "--tolerance",
+        type=non_negative,
+        default=None,
+        metavar="MM",
+        help="persistence tolerance delta (default: dx + dy of the grid)",
+    )
+    cage.add_argument(
+        "--method",
+        choices=["analytic", "learned", "both"],
+        default="analytic",
+        help="analytic: exact, from the polygon; learned: predicted by the model; both (default: analytic)",
+    )
+    cage.add_argument(
+        "--model-version", default=None, metavar="V", help="model version (default: the default)"
+    )
+    cage.add_argument(
+        "--store", default=None, metavar="PATH", help="model store (default: $CAGENET_STORE or ./model_store)"
+    )
+    cage.add_argument(
+        "--clearance",
+        type=non_negative,
+        default=2.0,
+        metavar="MM",
+        help="gap between pins and object at the start opening",
+    )
+    cage.add_argument(
+        "--stroke",
+        type=non_negative,
+        default=150.0,
+        metavar="MM",
+        help="the gripper's largest pin-centre separation",
+    )
+    cage.add_argument("--json", action="store_true", help="print the result document as one JSON object")
+    cage.add_argument("--plot", metavar="OUT.png", help="write the caging-set picture")
+    add_image_options(cage)
+    cage.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.core.caging import caging_set
+    from app.core.pins import pin_configurations
+    from app.core.vision.decode import DEFAULT_MAX_BYTES
+    from app.report import caging_document, silhouette_document, summary_lines
+
+    data = read_bytes(args.shape, DEFAULT_MAX_BYTES)
+    plot_target = writable_target(args.plot) if args.plot else None
+    found = None
+    if data.startswith(IMAGE_MAGIC):
+        found = image_silhouette(args, data)
+        points = found.silhouette.polygon_mm
+    else:
+        points = shape_points(data, args.shape)
+    learned = None
+    if args.method in ("learned", "both"):
+        from app.cli.learn import store_from
+        from app.training import load_predictor
+
+        started = time.perf_counter()
+        stored = load_predictor(store_from(args), args.model_version)
+        loaded_ms = 1e3 * (time.perf_counter() - started)
+        learned = (stored, stored.predictor.predict(points), loaded_ms)
+    if args.method == "learned":
+        from app.report import learned_document
+
+        assert learned is not None
+        doc = learned_document(points, learned[0].version, learned[1], args.pin_radius)
+        doc["timings_ms"] = {"load_model": round(learned[2], 3)} | doc["timings_ms"]
+        if found is not None:
+            doc["object"]["image"] = silhouette_document(found)
+        if plot_target is not None:
+            raise InvalidInputError("--plot draws the exact caging set: use --method analytic or both")
+        _emit(args, doc, summary=[_learned_line(doc)])
+        return 0
+    result = caging_set(
+        points,
+        pin_radius=args.pin_radius,
+        grid_shape=tuple(args.grid) if args.grid else None,
+        tolerance_mm=args.tolerance,
+    )
+    started = time.perf_counter()
+    pins = pin_configurations(result, clearance_mm=args.clearance, stroke_mm=args.stroke)
+    extra = {"pins": 1e3 * (time.perf_counter() - started)}
+    if found is not None:
+        extra = {f"image_{k}": v for k, v in found.timings_ms.items() if k != "total"} | extra
+    doc = caging_document(result, pins, extra, args.mm_per_px if found is not None else None)
+    if learned is not None:
+        from app.report import add_learned
+
+        add_learned(doc, result, learned[0].version, learned[1], learned[2])
+    if found is not None:
+        doc["object"]["image"] = silhouette_document(found)
+    if plot_target is not None:
+        from app.plotting import save_caging_plot
+
+        save_caging_plot(result, pins, plot_target)
+    lines = summary_lines(doc)
+    if learned is not None:
+        lines.append(_learned_line(doc))
+    if plot_target is not None:
+        lines.append(f"plot written to {plot_target}")
+    _emit(args, doc, lines)
+    return 0
+
+
+def _learned_line(doc: dict[str, Any]) -> str:
+    cs = doc["caging_set"]["learned"]
+    sc = cs["stable_config"]
+    top = doc["similarities"]["top"][0] if doc["similarities"]["top"] else None
+    line = (
+        f"learned ({doc['model_version']}): X0 = ({sc['x_mm']:.2f} mm, {sc['y_mm']:.2f} mm, "
+        f"{math.degrees(sc['theta_rad']):.1f} deg), section area {cs['area']:.3f} mm rad"
+    )
+    if top is not None:
+        line += f"; most similar {top['task']} ({top['view']}, Sv {top['score']:.3f})"
+    if "agreement" in doc:
+        line += f"; IoU with the exact set {doc['agreement']['iou']:.3f}"
+    return line
+
+
+def _emit(args: argparse.Namespace, doc: dict[str, Any], summary: list[str]) -> None:
+    if args.json:
+        json.dump(doc, sys.stdout, allow_nan=False)
+        sys.stdout.write("\n")
+    else:
+        print("\n".join(summary))
