@@ -6,13 +6,15 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MPLCONFIGDIR=/tmp/matplotlib \
-    NUMBA_CACHE_DIR=/tmp/numba-cache
+    NUMBA_CACHE_DIR=/tmp/numba-cache \
+    CAGENET_STORE=/srv/cagenet/model_store
 
 WORKDIR /srv/cagenet
 
 COPY pyproject.toml README.md ./
 COPY app ./app
 COPY docker ./docker
+COPY model_store ./model_store
 
 # The image checks itself: the smoke test also compiles and caches the numba kernels.
 RUN pip install . \
