@@ -100,8 +100,7 @@ def sample_contour(contour: ArrayLike, n_points: int, *, name: str = "contour") 
     Returns
     -------
     (n_points, 2) float64, same unit
-        Counter-clockwise (positive shoelace area; a zero-area contour keeps its order), starting
-        at the first vertex.
+        Counter-clockwise (positive shoelace area), starting at the first vertex.
     """
     arr = _as_contour(contour, name)
     x, y = arr[:, 0], arr[:, 1]
@@ -112,8 +111,6 @@ def sample_contour(contour: ArrayLike, n_points: int, *, name: str = "contour") 
     seg = np.sqrt((np.diff(closed, axis=0) ** 2).sum(axis=1))
     s = np.concatenate([[0.0], np.cumsum(seg)])
     perimeter = s[-1]
-    if not perimeter > 0:
-        raise InvalidInputError(f"{name} has zero length")
     targets = perimeter * np.arange(n_points) / n_points
     samples: FloatArray = np.stack(
         [np.interp(targets, s, closed[:, 0]), np.interp(targets, s, closed[:, 1])], axis=1
@@ -136,6 +133,16 @@ def tangent_angles(points: FloatArray) -> FloatArray:
 
 
 @numba.njit(cache=True, nogil=True)
+def _angle_bin(t: float, bin_width: float, n_angular: int, snap: float) -> int:
+    u = t / bin_width
+    u -= n_angular * math.floor(u / n_angular)
+    u = round(u * snap) / snap
+    if u >= n_angular:
+        u -= n_angular
+    return min(int(u), n_angular - 1)
+
+
+@numba.njit(cache=True, nogil=True)
 def _histograms_kernel(
     points: FloatArray,
     tangents: FloatArray,
@@ -155,6 +162,12 @@ def _histograms_kernel(
         edges2[k] = e * e
     outer2 = r_outer * r_outer
     two_pi = 2.0 * math.pi
+    # Angles (in bin widths) and squared radii are snapped to a fine grid before binning. A pair
+    # lying exactly on a bin edge (the points along the edges of a square seen at 45 degrees) would
+    # otherwise be binned by its rounding noise, which translating or scaling the shape changes;
+    # snapped, values equal up to rounding bin alike. The grid (1e-9 bin, 1e-12 in r^2) is far finer
+    # than any bin, and the full turn n_angular is on it, so the wrap-around snaps alike too.
+    snap_angle, snap_r2 = 1e9, 1e12
     bin_width = two_pi / n_angular
     # bins centred on the reference direction: neighbours along a straight edge (angle 0 or pi)
     # sit mid-bin instead of on a bin edge, where rounding noise would flip them
@@ -164,7 +177,7 @@ def _histograms_kernel(
         ref_i = tangents[i] if use_tangents else 0.0
         for j in range(i + 1, n):
             dx, dy = points[j, 0] - xi, points[j, 1] - yi
-            r2 = dx * dx + dy * dy
+            r2 = round((dx * dx + dy * dy) * snap_r2) / snap_r2
             if r2 >= outer2 or r2 == 0.0:
                 continue
             kr = 0
@@ -173,14 +186,10 @@ def _histograms_kernel(
                     kr += 1
             angle = math.atan2(dy, dx)
             # the pair enters both histograms: seen from j the direction is angle + pi
-            t = angle - ref_i + half
-            t -= two_pi * math.floor(t / two_pi)
-            ka = min(int(t / bin_width), n_angular - 1)
+            ka = _angle_bin(angle - ref_i + half, bin_width, n_angular, snap_angle)
             out[i, kr * n_angular + ka] += 1.0
             ref_j = tangents[j] if use_tangents else 0.0
-            t = angle + math.pi - ref_j + half
-            t -= two_pi * math.floor(t / two_pi)
-            ka = min(int(t / bin_width), n_angular - 1)
+            ka = _angle_bin(angle + math.pi - ref_j + half, bin_width, n_angular, snap_angle)
             out[j, kr * n_angular + ka] += 1.0
     for i in range(n):
         total = 0.0
@@ -222,25 +231,15 @@ def mean_pair_distance(points: FloatArray) -> float:
     return float(np.sqrt((diff**2).sum(axis=2)).sum() / (n * (n - 1)))
 
 
-def describe_points(samples: FloatArray, settings: ShapeContextSettings) -> ShapeDescriptor:
-    """Describe contour samples that are already evenly spaced and counter-clockwise."""
-    centre = samples.mean(axis=0)
-    centred = samples - centre
-    scale = mean_pair_distance(centred)
-    if not scale > 0:
-        raise InvalidInputError("contour has zero extent")
-    points = centred / scale
+def _make(
+    points: FloatArray, settings: ShapeContextSettings, scale: float, centre: FloatArray
+) -> ShapeDescriptor:
     tangents = tangent_angles(points)
     hist = histograms(points, tangents, settings)
-    return ShapeDescriptor(
-        points=points,
-        tangents=tangents,
-        histograms=hist,
-        sqrt_histograms=np.sqrt(hist),
-        mean_distance=scale,
-        centre=centre,
-        key=settings.descriptor_key(),
-    )
+    arrays = (points, tangents, hist, np.sqrt(hist), centre)
+    for arr in arrays:
+        arr.setflags(write=False)  # shared by every match against this view
+    return ShapeDescriptor(*arrays[:4], mean_distance=scale, centre=centre, key=settings.descriptor_key())
 
 
 def describe(contour: ArrayLike, settings: ShapeContextSettings | None = None) -> ShapeDescriptor:
@@ -261,25 +260,23 @@ def describe(contour: ArrayLike, settings: ShapeContextSettings | None = None) -
     Raises
     ------
     InvalidInputError
-        ``contour`` is not (N, 2), has NaN or inf, fewer than 3 distinct points, or zero length.
+        ``contour`` is not (N, 2), has NaN or inf, fewer than 3 distinct points, or all its points
+        on one line (zero area).
     """
     settings = ShapeContextSettings() if settings is None else settings
     samples = sample_contour(contour, settings.n_points)
-    return describe_points(samples, settings)
+    centre = samples.mean(axis=0)
+    centred = samples - centre
+    scale = mean_pair_distance(centred)
+    return _make(centred / scale, settings, scale, centre)
 
 
 def mirrored(descriptor: ShapeDescriptor, settings: ShapeContextSettings) -> ShapeDescriptor:
-    """The descriptor of the contour's reflection x -> -x (kept counter-clockwise and same start)."""
-    pts = descriptor.points * np.array([-1.0, 1.0])
+    """The descriptor of the contour's reflection x -> -x, counter-clockwise from the same start.
+
+    Sample k of the result is the reflection of sample (n - k) mod n of ``descriptor``.
+    """
+    flip = np.array([-1.0, 1.0])
+    pts = descriptor.points * flip
     pts = np.concatenate([pts[:1], pts[:0:-1]])
-    tangents = tangent_angles(pts)
-    hist = histograms(pts, tangents, settings)
-    return ShapeDescriptor(
-        points=pts,
-        tangents=tangents,
-        histograms=hist,
-        sqrt_histograms=np.sqrt(hist),
-        mean_distance=descriptor.mean_distance,
-        centre=descriptor.centre * np.array([-1.0, 1.0]),
-        key=descriptor.key,
-    )
+    return _make(pts, settings, descriptor.mean_distance, descriptor.centre * flip)

@@ -160,34 +160,3 @@ class ShapeIndex:
         ]
         hits.sort(key=lambda h: (h.distance, h.cheap_distance, h.index))
         return hits
-
-    def distance_row(self, i: int, shortlist: int | None = DEFAULT_SHORTLIST) -> FloatArray:
-        """Ranking values of stored view ``i`` (as the query) against every view, for retrieval scores.
-
-        Parameters
-        ----------
-        i : int
-            The query's position in the index.
-        shortlist : int or None
-            As in ``query``.
-
-        Returns
-        -------
-        (N,) float64
-            d_p for the fully matched views. A view outside the shortlist gets
-            1 + (largest d_p of the row) + its cheap distance: not a distance, but a value that sorts
-            after every matched view and among the unmatched in the order of the cheap stage, so a
-            bull's-eye over a short shortlist is not decided by file order.
-        """
-        if isinstance(i, bool) or not isinstance(i, int | np.integer) or not 0 <= i < len(self):
-            raise InvalidInputError(f"i must be an index in [0, {len(self)}), got {i!r}")
-        hits = self.query(self.descriptors[int(i)], shortlist)
-        row = np.empty(len(self))
-        matched = [h for h in hits if h.match is not None]
-        for h in matched:
-            row[h.index] = h.distance
-        ceiling = 1.0 + max(h.distance for h in matched)
-        for h in hits:
-            if h.match is None:
-                row[h.index] = ceiling + h.cheap_distance
-        return row

@@ -82,6 +82,16 @@ class ShapeContextSettings:
         beta in the matching cost (1 - beta) C_sc + beta C_tan, C_tan = 0.5 (1 - cos(dtheta))
         (Belongie's ori_weight). Used only where tangents are comparable: from the start when not
         rotation-invariant, after the first warp otherwise.
+
+    Notes
+    -----
+    The defaults are the service's settings, chosen by the MPEG-7 bull's-eye on the 49-class
+    development set (10 shapes a class, exhaustive matching; Belongie's own pipeline, Hungarian,
+    fixed frame, nearest-cost D_sc, 3 TPS iterations, is the baseline): rotation-invariant
+    histograms (+6 points: the set rotates shapes within a class), mirror matching (+6), the
+    order-preserving DP instead of the Hungarian assignment (+3), the assignment-cost D_sc (+1)
+    and one TPS iteration rather than three (+1; zero loses 2). Bending weight 0.3 beat 0 and 1,
+    outlier cost 0.25 beat 0.15 and 0.4, and lambda in [0.3, 3] made no difference.
     """
 
     n_points: int = 100

@@ -15,14 +15,20 @@ MPEG7_DIR = Path(__file__).resolve().parents[3] / ".." / "shared" / "data" / "mp
 
 
 def star_shaped(radii: list[float], phase: float = 0.0) -> FloatArray:
-    """A star-shaped polygon, vertex k at angle phase + 2 pi k / len(radii) and radius radii[k]."""
-    a = phase + 2 * math.pi * np.arange(len(radii)) / len(radii)
+    """A star-shaped polygon: vertex k at radius radii[k], angle phase + 2 pi (k + o_k) / K.
+
+    The fixed irregular offsets o_k (|o_k| <= 0.3, so the angles still increase) keep even equal
+    radii from making a regular polygon: no symmetry, and no family of point pairs sitting exactly
+    on a histogram bin edge (regular shapes are tested on their own, with their own tolerance).
+    """
+    k = np.arange(len(radii))
+    a = phase + 2 * math.pi * (k + 0.3 * np.sin(1.9 * k + 0.4)) / len(radii)
     r = np.asarray(radii)
     return np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
 
 
-# generic shapes: no symmetry to make the matching ambiguous, radii far enough apart to be a
-# genuine outline (not a near-circle whose every point looks alike)
+# generic shapes: radii far enough apart to be a genuine outline (not a near-circle whose every
+# point looks alike)
 random_contours = st.lists(st.floats(0.35, 1.0), min_size=5, max_size=14).map(star_shaped)
 
 

@@ -11,7 +11,7 @@ from app.core.shape import ShapeContextSettings, describe
 from app.core.shape.descriptor import mean_pair_distance, sample_contour
 from app.errors import InvalidInputError
 from tests import shapes
-from tests.core.shape.contours import random_contours, rotate
+from tests.core.shape.contours import random_contours, rotate, star_shaped
 
 
 def test_samples_are_evenly_spaced_along_the_outline() -> None:
@@ -58,10 +58,35 @@ def test_radial_bins_follow_the_log_spaced_edges() -> None:
 def test_tangent_relative_histograms_do_not_see_rotation(contour: np.ndarray, theta: float) -> None:
     s = ShapeContextSettings(rotation_invariant=True)
     a, b = describe(contour, s), describe(rotate(contour, theta), s)
-    # same samples (the start is the first vertex), rotated; the histograms agree but for a
-    # neighbour within rounding of a bin edge
+    # same samples (the start is the first vertex), rotated; the histograms agree exactly, since
+    # angles are snapped before binning
     np.testing.assert_allclose(b.points, rotate(a.points, theta), atol=1e-9)
-    assert np.abs(a.histograms - b.histograms).sum() <= 4.0 / (s.n_points - 1)
+    np.testing.assert_array_equal(a.histograms, b.histograms)
+
+
+def test_bin_edge_pairs_bin_alike_after_translation_and_scaling() -> None:
+    # the sides of this square run at 45 degrees: a bin edge of the fixed frame, where every pair of
+    # points along a side would otherwise be binned by its rounding noise
+    s = ShapeContextSettings(rotation_invariant=False)
+    diamond = shapes.regular_polygon(4, 20.0)
+    a = describe(diamond, s)
+    for scale, shift in ((1e-2, 1e3), (7.0, -3.0), (1e3, 0.5)):
+        np.testing.assert_array_equal(describe(diamond * scale + shift, s).histograms, a.histograms)
+
+
+def test_reflection_permutes_the_angular_bins() -> None:
+    # bins centred on the tangent: a reflection maps relative angle t to pi - t, bin k to
+    # n_angular / 2 - k, so the reflected shape's histograms are a permutation of the original's
+    # (but for pairs exactly on a bin edge, which the half-open bins send the same way: a generic
+    # shape has none)
+    s = ShapeContextSettings()
+    generic = star_shaped([0.9, 0.5, 1.0, 0.4, 0.8, 0.6, 0.7])
+    a = describe(generic, s)
+    b = describe(generic * np.array([-1.0, 1.0]), s)
+    perm = (s.n_angular // 2 - np.arange(s.n_angular)) % s.n_angular
+    hist_a = a.histograms.reshape(-1, s.n_radial, s.n_angular)[:, :, perm].reshape(a.histograms.shape)
+    # b's samples run the other way round from the same start: b[k] mirrors a[-k]
+    np.testing.assert_allclose(b.histograms[(-np.arange(s.n_points)) % s.n_points], hist_a, atol=1e-12)
 
 
 @pytest.mark.parametrize(

@@ -17,9 +17,11 @@ from tests.core.shape.contours import ASYMMETRIC_L, MPEG7_DIR, mpeg7_contour, ra
 DEFAULT = ShapeContextSettings()
 HUNGARIAN = ShapeContextSettings(matching="hungarian", rotation_invariant=False, mirror=False)
 FIXED_FRAME = ShapeContextSettings(rotation_invariant=False)
-# Rounding can move a neighbour lying within ~1e-12 of a bin edge into the next bin; one such move
-# changes a chi-square cost by at most 1/(n - 1) and D_sc by a fraction of that, far below this.
-INVARIANCE_TOL = 1e-3
+# Translating, scaling or (tangent-relative) rotating a contour changes its normalised samples by
+# rounding only, and the histograms snap angles and radii to a grid far finer than a bin before
+# binning them, so even pairs exactly on a bin edge (a square's sides at 45 degrees) bin alike:
+# the distance is 0 up to floating-point noise in the spline.
+INVARIANCE_TOL = 1e-9
 
 
 @settings(max_examples=25, deadline=None)
@@ -54,11 +56,22 @@ def test_rotation_does_not_change_the_distance_when_rotation_invariant(contour, 
     assert similarity(m, d_thd=0.5) == pytest.approx(1.0, abs=INVARIANCE_TOL)
 
 
+@pytest.mark.parametrize("sides", [3, 4, 6, 8, 12])
+def test_regular_polygons_are_invariant_too(sides: int) -> None:
+    # whole families of their point pairs lie exactly on bin edges (directions at multiples of
+    # 360 / sides degrees): without the snapping, rounding moved some across (d_p up to 0.03)
+    polygon = shapes.regular_polygon(sides, 20.0)
+    for s in (DEFAULT, FIXED_FRAME):
+        for scale in (1e-2, 3.0, 1e3):
+            assert shape_context_distance(polygon, polygon * scale + [1e3, -2.0], s) <= INVARIANCE_TOL
+    assert shape_context_distance(polygon, rotate(polygon, 0.7), DEFAULT) <= INVARIANCE_TOL
+
+
 def test_rotation_matters_in_the_fixed_frame() -> None:
     assert shape_context_distance(ASYMMETRIC_L, rotate(ASYMMETRIC_L, 2.0), FIXED_FRAME) > 0.1
 
 
-# Without a warp d_p is exactly symmetric: the cyclic order-preserving matchings of a to b are
+# Without a warp d_p is symmetric: the cyclic order-preserving matchings of a to b are
 # those of b to a, and the reflection of a against b is b's reflection against a (the angular bins
 # are centred, so reflecting maps bins onto bins). Only the TPS step breaks the symmetry: d(a, b)
 # warps a onto b, d(b, a) b onto a, and the regularised splines and re-computed histograms differ.
@@ -131,9 +144,7 @@ def test_mirror_matching_finds_the_reflection() -> None:
     reflected = ASYMMETRIC_L * np.array([-1.0, 1.0])
     s = ShapeContextSettings(mirror=True)
     m = match(describe(reflected, s), describe(ASYMMETRIC_L, s), s)
-    # the L's right angles put some neighbours exactly on a bin edge (45 degrees from a corner's
-    # tangent), where the reflection's rounding may flip them: a few 1e-3 of cost, not 0
-    assert m.mirrored and m.distance <= 0.01
+    assert m.mirrored and m.distance <= INVARIANCE_TOL
     # the pairs refer to the reflected shape's own samples: each lands on its mirror image
     warped_back = m.warped[m.pairs[:, 0]]
     np.testing.assert_allclose(warped_back, describe(ASYMMETRIC_L, s).points[m.pairs[:, 1]], atol=1e-6)
