@@ -74,6 +74,10 @@ class VersionNotFoundError(StoreError, LookupError):
     """No model version of that name exists in the store."""
 
 
+class ObjectNotFoundError(StoreError, LookupError):
+    """No uploaded knowledge-base object of that name exists."""
+
+
 class NoDefaultModelError(StoreError):
     """The store has no default version yet (nothing was promoted)."""
 

@@ -12,7 +12,6 @@ from typing import Any
 from app.cli.common import (
     IMAGE_MAGIC,
     add_image_options,
-    image_silhouette,
     non_negative,
     positive_int,
     read_bytes,
@@ -73,69 +72,66 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.core.caging import caging_set
-    from app.core.pins import pin_configurations
+    from app.core.vision import Polarity
     from app.core.vision.decode import DEFAULT_MAX_BYTES
-    from app.report import caging_document, silhouette_document, summary_lines
+    from app.pipeline import CageRequest, run_cage
+    from app.report import summary_lines
 
     data = read_bytes(args.shape, DEFAULT_MAX_BYTES)
     plot_target = writable_target(args.plot) if args.plot else None
-    found = None
+    if plot_target is not None and args.method == "learned":
+        raise InvalidInputError("--plot draws the exact caging set: use --method analytic or both")
+    source: dict[str, object]
     if data.startswith(IMAGE_MAGIC):
-        found = image_silhouette(args, data)
-        points = found.silhouette.polygon_mm
+        mask = read_bytes(args.mask, DEFAULT_MAX_BYTES) if args.mask else None
+        source = {
+            "image": data,
+            "mask": mask,
+            "mm_per_px": args.mm_per_px,
+            "roi": tuple(args.roi) if args.roi else None,
+            "polarity": Polarity(args.polarity),
+            "grabcut": args.grabcut,
+        }
     else:
-        points = shape_points(data, args.shape)
-    learned = None
-    if args.method in ("learned", "both"):
+        source = {"polygon_mm": shape_points(data, args.shape)}
+    request = CageRequest(
+        method=args.method,
+        pin_radius_mm=args.pin_radius,
+        grid_shape=tuple(args.grid) if args.grid else None,
+        tolerance_mm=args.tolerance,
+        clearance_mm=args.clearance,
+        stroke_mm=args.stroke,
+        model_version=args.model_version,
+        **source,  # type: ignore[arg-type]
+    )
+    outcome = run_cage(request, _store_predictors(args))
+    doc = outcome.document
+    if args.method == "learned":
+        _emit(args, doc, summary=[_learned_line(doc)])
+        return 0
+    lines = summary_lines(doc)
+    if args.method == "both":
+        lines.append(_learned_line(doc))
+    if plot_target is not None:
+        from app.plotting import save_caging_plot
+
+        assert outcome.result is not None
+        save_caging_plot(outcome.result, outcome.pins, plot_target)
+        lines.append(f"plot written to {plot_target}")
+    _emit(args, doc, lines)
+    return 0
+
+
+def _store_predictors(args: argparse.Namespace) -> Any:
+    def load(version: str | None) -> Any:
         from app.cli.learn import store_from
         from app.training import load_predictor
 
         started = time.perf_counter()
-        stored = load_predictor(store_from(args), args.model_version)
-        loaded_ms = 1e3 * (time.perf_counter() - started)
-        learned = (stored, stored.predictor.predict(points), loaded_ms)
-    if args.method == "learned":
-        from app.report import learned_document
+        stored = load_predictor(store_from(args), version)
+        return stored, 1e3 * (time.perf_counter() - started)
 
-        assert learned is not None
-        doc = learned_document(points, learned[0].version, learned[1], args.pin_radius)
-        doc["timings_ms"] = {"load_model": round(learned[2], 3)} | doc["timings_ms"]
-        if found is not None:
-            doc["object"]["image"] = silhouette_document(found)
-        if plot_target is not None:
-            raise InvalidInputError("--plot draws the exact caging set: use --method analytic or both")
-        _emit(args, doc, summary=[_learned_line(doc)])
-        return 0
-    result = caging_set(
-        points,
-        pin_radius=args.pin_radius,
-        grid_shape=tuple(args.grid) if args.grid else None,
-        tolerance_mm=args.tolerance,
-    )
-    started = time.perf_counter()
-    pins = pin_configurations(result, clearance_mm=args.clearance, stroke_mm=args.stroke)
-    extra = {"pins": 1e3 * (time.perf_counter() - started)}
-    if found is not None:
-        extra = {f"image_{k}": v for k, v in found.timings_ms.items() if k != "total"} | extra
-    doc = caging_document(result, pins, extra, args.mm_per_px if found is not None else None)
-    if learned is not None:
-        from app.report import add_learned
-
-        add_learned(doc, result, learned[0].version, learned[1], learned[2])
-    if found is not None:
-        doc["object"]["image"] = silhouette_document(found)
-    if plot_target is not None:
-        from app.plotting import save_caging_plot
-
-        save_caging_plot(result, pins, plot_target)
-    lines = summary_lines(doc)
-    if learned is not None:
-        lines.append(_learned_line(doc))
-    if plot_target is not None:
-        lines.append(f"plot written to {plot_target}")
-    _emit(args, doc, lines)
-    return 0
+    return load
 
 
 def _learned_line(doc: dict[str, Any]) -> str:

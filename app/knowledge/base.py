@@ -17,7 +17,7 @@ import dataclasses
 import hashlib
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -364,10 +364,16 @@ def _label_objects(
     cache_dir: Path | None,
     workers: int | None,
     progress: bool,
+    on_progress: Callable[[int, int], None] | None = None,
 ) -> tuple[KnowledgeObject, ...]:
     flat = [v for o in pending for v in o.views]
     labels = compute_labels(
-        [v.polygon_canonical for v in flat], settings, cache_dir=cache_dir, workers=workers, progress=progress
+        [v.polygon_canonical for v in flat],
+        settings,
+        cache_dir=cache_dir,
+        workers=workers,
+        progress=progress,
+        on_progress=on_progress,
     )
     by_view = iter(labels)
     objects = []
@@ -464,6 +470,7 @@ def object_from_mesh(
     merge_iou: float = DEFAULT_MERGE_IOU,
     min_probability: float = DEFAULT_MIN_PROBABILITY,
     progress: bool = False,
+    on_progress: Callable[[int, int], None] | None = None,
 ) -> KnowledgeObject:
     """One object from a mesh (mm): its stable-pose views, labelled."""
     pending = _pending_from_meshes(
@@ -476,7 +483,12 @@ def object_from_mesh(
         cache_dir=cache_dir,
     )
     return _label_objects(
-        [pending], settings or LabelSettings(), cache_dir=cache_dir, workers=workers, progress=progress
+        [pending],
+        settings or LabelSettings(),
+        cache_dir=cache_dir,
+        workers=workers,
+        progress=progress,
+        on_progress=on_progress,
     )[0]
 
 
@@ -491,11 +503,17 @@ def object_from_polygons(
     cache_dir: Path | None = None,
     workers: int | None = 1,
     progress: bool = False,
+    on_progress: Callable[[int, int], None] | None = None,
 ) -> KnowledgeObject:
     """One object from given silhouettes (N, 2) mm, each a view (equal probabilities by default)."""
     pending = _pending_from_polygons(name, description, source, polygons, probabilities)
     return _label_objects(
-        [pending], settings or LabelSettings(), cache_dir=cache_dir, workers=workers, progress=progress
+        [pending],
+        settings or LabelSettings(),
+        cache_dir=cache_dir,
+        workers=workers,
+        progress=progress,
+        on_progress=on_progress,
     )[0]
 
 

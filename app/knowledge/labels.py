@@ -25,7 +25,7 @@ import multiprocessing
 import os
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -309,10 +309,12 @@ def compute_labels(
     workers: int | None = None,
     progress: bool = True,
     what: str = "labels",
+    on_progress: Callable[[int, int], None] | None = None,
 ) -> list[Label]:
     """Labels of canonical polygons, in input order; cached ones are read, the others computed.
 
-    ``cache_dir`` None disables the cache. ``workers`` 1 computes in this process.
+    ``cache_dir`` None disables the cache. ``workers`` 1 computes in this process. ``on_progress``
+    is called with (computed, to compute) after each computed label (a service's job reports it).
     """
     keys = [label_key(p, settings) for p in polygons]
     found: dict[str, Label] = {}
@@ -333,6 +335,8 @@ def compute_labels(
             write_cached(cache_dir, label)
         found[label.key] = label
         bar.advance()
+        if on_progress is not None:
+            on_progress(bar.done, len(todo))
 
     try:
         if n_workers == 1:

@@ -1,0 +1,76 @@
+"""Recent results: the last N in this process's memory (with the objects a plot needs) and their
+documents in a folder the workers share, so any worker answers GET /v1/cages/{id}."""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any
+
+from app.pipeline import CageOutcome
+from app.store.files import replace_file
+
+__all__ = ["ID_PATTERN", "ResultCache"]
+
+ID_PATTERN = re.compile(r"[0-9a-f]{32}", re.ASCII)
+
+
+class ResultCache:
+    """Bounded LRU of outcomes in memory; bounded folder of JSON documents on disk."""
+
+    def __init__(self, capacity: int, folder: Path | None) -> None:
+        self.capacity = capacity
+        self.folder = folder
+        self._memory: OrderedDict[str, CageOutcome] = OrderedDict()
+        self._lock = threading.Lock()
+        self._puts = 0
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+
+    def __len__(self) -> int:
+        return len(self._memory)
+
+    def put(self, result_id: str, outcome: CageOutcome) -> None:
+        with self._lock:
+            self._memory[result_id] = outcome
+            while len(self._memory) > self.capacity:
+                self._memory.popitem(last=False)
+        if self.folder is not None:
+            data = json.dumps(outcome.document, allow_nan=False).encode()
+            replace_file(self.folder / f"{result_id}.json", data)
+            self._puts += 1
+            if self._puts % 16 == 0:
+                self._prune()
+
+    def outcome(self, result_id: str) -> CageOutcome | None:
+        """The full outcome when this process computed it recently."""
+        with self._lock:
+            found = self._memory.get(result_id)
+            if found is not None:
+                self._memory.move_to_end(result_id)
+            return found
+
+    def document(self, result_id: str) -> dict[str, Any] | None:
+        if ID_PATTERN.fullmatch(result_id) is None:
+            return None
+        found = self.outcome(result_id)
+        if found is not None:
+            return found.document
+        if self.folder is None:
+            return None
+        try:
+            doc: dict[str, Any] = json.loads((self.folder / f"{result_id}.json").read_bytes())
+        except (FileNotFoundError, ValueError):
+            return None
+        return doc
+
+    def _prune(self) -> None:
+        assert self.folder is not None
+        # Oldest beyond twice the capacity (one capacity per worker is typical); a race between two
+        # workers pruning at once only removes a file twice, which is harmless.
+        files = sorted(self.folder.glob("*.json"), key=lambda p: p.stat().st_mtime if p.exists() else 0.0)
+        for stale in files[: max(0, len(files) - 2 * self.capacity)]:
+            stale.unlink(missing_ok=True)

@@ -1,0 +1,253 @@
+"""POST /v1/cages and the recent results: the caging set of an object from its image or polygon."""
+
+from __future__ import annotations
+
+import json
+import uuid
+from typing import Any
+
+from fastapi import APIRouter, Request, Response
+from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ValidationError
+from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import UploadFile
+
+from app.api.problems import ProblemError, problem_responses
+from app.api.schemas import CageFormParams, CageJsonRequest, CageResult
+from app.api.state import ServiceState, service_state
+from app.pipeline import CageOutcome, CageRequest, run_cage
+
+router = APIRouter(prefix="/v1/cages", tags=["cages"])
+
+FORM_FIELDS = set(CageFormParams.model_fields)
+FILE_FIELDS = {"image", "mask"}
+
+CAGE_REQUEST_BODY: dict[str, Any] = {
+    "required": True,
+    "content": {
+        "multipart/form-data": {
+            "schema": {
+                "type": "object",
+                "required": ["image"],
+                "properties": {
+                    "image": {
+                        "type": "string",
+                        "format": "binary",
+                        "description": "PNG, JPEG, BMP, TIFF or GIF photo of one object on a plain "
+                        "background, or a binary mask (object non-zero)",
+                    },
+                    "mask": {
+                        "type": "string",
+                        "format": "binary",
+                        "description": "optional binary mask of the same size: skips segmentation",
+                    },
+                    "mm_per_px": {"type": "number", "exclusiveMinimum": 0, "maximum": 1000, "default": 1.0},
+                    "pin_radius_mm": {"type": "number", "minimum": 0, "maximum": 1000, "default": 0},
+                    "method": {"type": "string", "enum": ["learned", "analytic", "both"], "default": "both"},
+                    "model_version": {"type": "string"},
+                    "roi": {"type": "string", "description": "x,y,w,h in px"},
+                    "polarity": {"type": "string", "enum": ["auto", "dark", "light"], "default": "auto"},
+                    "grabcut": {"type": "boolean", "default": False},
+                    "clearance_mm": {"type": "number", "minimum": 0, "maximum": 1000, "default": 2.0},
+                    "stroke_mm": {"type": "number", "exclusiveMinimum": 0, "maximum": 10000, "default": 150},
+                },
+            }
+        },
+        "application/json": {"schema": {"$ref": "#/components/schemas/CageJsonRequest"}},
+    },
+}
+
+
+def _invalid(error: ValidationError, where: str) -> RequestValidationError:
+    errors = [
+        {"loc": (where, *e["loc"]), "msg": e["msg"], "type": e["type"], "input": e.get("input")}
+        for e in error.errors(include_url=False, include_context=False)
+    ]
+    return RequestValidationError(errors)
+
+
+def _validated(model: type[BaseModel], data: Any, where: str) -> Any:
+    try:
+        return model.model_validate(data)
+    except ValidationError as error:
+        raise _invalid(error, where) from None
+
+
+async def _request_from_form(request: Request, state: ServiceState) -> CageRequest:
+    form = await request.form(max_files=2, max_fields=len(FORM_FIELDS) + 2)
+    try:
+        unknown = sorted(set(form.keys()) - FORM_FIELDS - FILE_FIELDS)
+        if unknown:
+            raise RequestValidationError(
+                [{"loc": ("body", unknown[0]), "msg": "unknown form field", "type": "extra_forbidden"}]
+            )
+        files: dict[str, bytes] = {}
+        for name in FILE_FIELDS:
+            part = form.get(name)
+            if part is None:
+                continue
+            if not isinstance(part, UploadFile):
+                raise RequestValidationError(
+                    [{"loc": ("body", name), "msg": "must be a file part", "type": "file_expected"}]
+                )
+            files[name] = await part.read()
+        fields: dict[str, Any] = {k: v for k, v in form.items() if k in FORM_FIELDS and isinstance(v, str)}
+        if "roi" in fields:
+            parts = fields["roi"].replace(" ", ",").split(",")
+            fields["roi"] = [p for p in parts if p]
+        params: CageFormParams = _validated(CageFormParams, fields, "body")
+    finally:
+        await form.close()
+    if "image" not in files and "mask" not in files:
+        raise RequestValidationError(
+            [
+                {
+                    "loc": ("body", "image"),
+                    "msg": "an image (or a mask) file part is required",
+                    "type": "missing",
+                }
+            ]
+        )
+    image = files.get("image", files.get("mask"))
+    assert image is not None
+    s = state.settings
+    return CageRequest(
+        method=params.method,
+        image=image,
+        mask=files.get("mask") if "image" in files else None,
+        mm_per_px=params.mm_per_px,
+        roi=params.roi,
+        polarity=params.polarity,
+        grabcut=params.grabcut,
+        max_bytes=s.max_image_bytes,
+        max_pixels=s.max_image_pixels,
+        pin_radius_mm=params.pin_radius_mm,
+        grid_shape=s.grid,
+        clearance_mm=params.clearance_mm,
+        stroke_mm=params.stroke_mm,
+        model_version=params.model_version,
+    )
+
+
+async def _request_from_json(request: Request, state: ServiceState) -> CageRequest:
+    raw = await request.body()
+    try:
+        data = json.loads(raw)
+    except ValueError as error:
+        raise RequestValidationError(
+            [{"loc": ("body",), "msg": f"not JSON: {error}", "type": "json_invalid"}]
+        ) from None
+    body: CageJsonRequest = _validated(CageJsonRequest, data, "body")
+    limit = state.settings.max_polygon_vertices
+    if len(body.polygon_mm) > limit:
+        raise ProblemError(
+            413,
+            "too-large",
+            "Polygon too large",
+            f"polygon_mm has {len(body.polygon_mm):,} vertices, more than the limit of {limit:,}",
+        )
+    return CageRequest(
+        method=body.method,
+        polygon_mm=[list(p) for p in body.polygon_mm],
+        pin_radius_mm=body.pin_radius_mm,
+        grid_shape=state.settings.grid,
+        clearance_mm=body.clearance_mm,
+        stroke_mm=body.stroke_mm,
+        model_version=body.model_version,
+    )
+
+
+def _links(result_id: str, outcome_doc: dict[str, Any]) -> dict[str, str]:
+    base = f"/v1/cages/{result_id}"
+    links = {"self": base, "view": f"{base}/view"}
+    if "analytic" in outcome_doc["caging_set"]:
+        links["plot"] = f"{base}/plot.png"
+    return links
+
+
+@router.post(
+    "",
+    response_model=CageResult,
+    summary="Caging set and pin configurations of the object in an image, or of a polygon",
+    openapi_extra={"requestBody": CAGE_REQUEST_BODY},
+    responses=problem_responses(400, 401, 404, 413, 415, 422, 503),
+)
+async def create_cage(request: Request) -> dict[str, Any]:
+    state = service_state(request)
+    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if content_type == "multipart/form-data":
+        cage_request = await _request_from_form(request, state)
+    elif content_type == "application/json":
+        cage_request = await _request_from_json(request, state)
+    else:
+        raise ProblemError(
+            415,
+            "unsupported-type",
+            "Unsupported media type",
+            "send multipart/form-data (an image) or application/json (a polygon), "
+            f"not {content_type or 'nothing'}",
+        )
+    outcome: CageOutcome = await run_in_threadpool(run_cage, cage_request, state.predictors.get)
+    result_id = uuid.uuid4().hex
+    doc = outcome.document
+    doc["id"] = result_id
+    doc["links"] = _links(result_id, doc)
+    doc.setdefault("model_version", None)
+    state.results.put(result_id, outcome)
+    state.metrics.results.set(len(state.results))
+    state.metrics.observe_stages(doc["timings_ms"])
+    return doc
+
+
+def _not_found(result_id: str) -> ProblemError:
+    return ProblemError(
+        404,
+        "unknown-result",
+        "Unknown result",
+        f"no recent result with id {result_id[:40]!r} (results are kept for the last few requests)",
+    )
+
+
+@router.get("/{result_id}", response_model=CageResult, responses=problem_responses(404))
+def get_cage(result_id: str, request: Request) -> dict[str, Any]:
+    doc = service_state(request).results.document(result_id)
+    if doc is None:
+        raise _not_found(result_id)
+    return doc
+
+
+@router.get(
+    "/{result_id}/plot.png",
+    response_class=Response,
+    responses={200: {"content": {"image/png": {}}}, **problem_responses(404, 409)},
+    summary="The caging set over the g landscape, and the object between its pins",
+)
+def get_plot(result_id: str, request: Request) -> Response:
+    from app.plotting import render_caging_png
+
+    state = service_state(request)
+    outcome = state.results.outcome(result_id)
+    if outcome is None or outcome.result is None:
+        doc = state.results.document(result_id)
+        if doc is None:
+            raise _not_found(result_id)
+        if "analytic" not in doc["caging_set"]:
+            raise ProblemError(
+                409,
+                "no-analytic-result",
+                "No exact caging set",
+                "the plot shows the exact caging set: this result was computed with method 'learned'",
+            )
+        # Another worker computed it: recompute the exact set from the document's polygon and grid.
+        grid = doc["grid"]
+        outcome = run_cage(
+            CageRequest(
+                polygon_mm=doc["object"]["polygon_mm"],
+                pin_radius_mm=doc["pin_radius_mm"],
+                grid_shape=(grid["nx"], grid["ny"], grid["nt"]),
+                tolerance_mm=grid["tolerance_mm"],
+            )
+        )
+    assert outcome.result is not None
+    png = render_caging_png(outcome.result, outcome.pins)
+    return Response(png, media_type="image/png", headers={"Cache-Control": "private, max-age=3600"})

@@ -1,0 +1,73 @@
+"""Service settings: environment variables with the CAGENET_ prefix (pydantic-settings), checked at start."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from app.core.vision.decode import DEFAULT_MAX_BYTES, DEFAULT_MAX_PIXELS
+
+__all__ = ["Settings"]
+
+
+class Settings(BaseSettings):
+    """Every knob of the service. ``CAGENET_STORE=/srv/models`` sets ``store`` and so on."""
+
+    model_config = SettingsConfigDict(env_prefix="CAGENET_", extra="ignore", frozen=True)
+
+    store: Path = Field(Path("model_store"), description="model store folder (SPEC §8)")
+    host: str = Field("127.0.0.1", description="bind address; loopback unless asked otherwise")
+    port: int = Field(8000, ge=0, le=65535)
+    workers: int = Field(1, ge=1, le=64, description="uvicorn worker processes")
+    api_token: SecretStr | None = Field(
+        None, description="when set, writes need 'Authorization: Bearer <token>'"
+    )
+    max_request_bytes: int = Field(DEFAULT_MAX_BYTES + 1_000_000, ge=1_000)
+    max_image_bytes: int = Field(DEFAULT_MAX_BYTES, ge=100)
+    max_image_pixels: int = Field(DEFAULT_MAX_PIXELS, ge=1)
+    max_polygon_vertices: int = Field(20_000, ge=3)
+    max_mesh_bytes: int = Field(50_000_000, ge=1_000)
+    grid: tuple[int, int, int] | None = Field(
+        None, description="configuration grid nx ny nt (default: the core's adaptive grid)"
+    )
+    recent_results: int = Field(256, ge=1, le=100_000, description="results kept for GET /v1/cages/{id}")
+    results_dir: Path | None = Field(
+        None,
+        description="folder shared by the workers for recent result documents (default: a temporary "
+        "folder named after the store, so the workers of one service share it)",
+    )
+    label_workers: int = Field(1, ge=1, le=64, description="processes for knowledge-base labels")
+    sync_label_seconds: float = Field(
+        3.0,
+        ge=0,
+        le=600,
+        description="an object upload whose labels are ready within this time answers 201; a longer "
+        "labelling continues as a job and the upload answers 202",
+    )
+    label_cache: Path | None = Field(None, description="cache of exact labels (default: the user cache)")
+    objects_dir: Path | None = Field(None, description="uploaded objects (default: <store>/kb)")
+    viewer_url: str | None = Field(None, description="link to the live 3-D viewer, shown on the web page")
+
+    @field_validator("grid")
+    @classmethod
+    def _odd_grid(cls, grid: tuple[int, int, int] | None) -> tuple[int, int, int] | None:
+        if grid is not None and (min(grid) < 3 or grid[0] % 2 == 0 or grid[1] % 2 == 0):
+            raise ValueError("grid must be nx ny nt with nx, ny odd and every size >= 3")
+        return grid
+
+    @property
+    def resolved_results_dir(self) -> Path:
+        if self.results_dir is not None:
+            return self.results_dir
+        # not inside the store: it may be read-only (the Docker image) and results are not models
+        tag = hashlib.sha256(str(self.store.resolve()).encode()).hexdigest()[:12]
+        return Path(tempfile.gettempdir()) / f"cagenet-results-{os.getuid()}-{tag}"
+
+    @property
+    def resolved_objects_dir(self) -> Path:
+        return self.objects_dir if self.objects_dir is not None else self.store / "kb"

@@ -1,0 +1,49 @@
+"""What one worker holds while it serves: settings, stores, loaded models, recent results, jobs, metrics."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from typing import Any, cast
+
+from fastapi import Request
+
+from app.api.jobs import JobRegistry
+from app.api.metrics import Metrics
+from app.api.predictors import PredictorCache
+from app.api.results import ResultCache
+from app.api.settings import Settings
+from app.store import ModelStore, ObjectStore
+
+__all__ = ["ServiceState", "service_state"]
+
+
+@dataclass
+class ServiceState:
+    settings: Settings
+    store: ModelStore
+    objects: ObjectStore
+    predictors: PredictorCache
+    results: ResultCache
+    jobs: JobRegistry
+    metrics: Metrics
+    # uploaded objects labelled by this worker: name -> (sha256 of the file, summary of its views)
+    labelled: dict[str, tuple[str, list[dict[str, Any]]]] = field(default_factory=dict)
+    labelled_lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> ServiceState:
+        store = ModelStore(settings.store)
+        return cls(
+            settings=settings,
+            store=store,
+            objects=ObjectStore(settings.resolved_objects_dir),
+            predictors=PredictorCache(store),
+            results=ResultCache(settings.recent_results, settings.resolved_results_dir),
+            jobs=JobRegistry(),
+            metrics=Metrics(),
+        )
+
+
+def service_state(request: Request) -> ServiceState:
+    return cast(ServiceState, request.app.state.cagenet)

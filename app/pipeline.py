@@ -1,0 +1,145 @@
+"""One caging request, from a polygon or image bytes to the result document: what the CLI and the service run.
+
+The request names what to compute (``method``) and how; the outcome holds the document of SPEC §7 and
+the objects behind it (the exact caging result, its pin configurations, the silhouette), so that a
+caller can draw or re-use them without recomputing.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+from app.core.caging import CagingResult, caging_set
+from app.core.pins import PinConfiguration, pin_configurations
+from app.core.vision import Polarity
+from app.core.vision.decode import DEFAULT_MAX_BYTES, DEFAULT_MAX_PIXELS
+from app.core.vision.pipeline import ImageSilhouette, image_silhouette
+from app.errors import InvalidInputError
+
+if TYPE_CHECKING:
+    from app.training.models import StoredPredictor
+
+__all__ = ["METHODS", "CageOutcome", "CageRequest", "Method", "PredictorSource", "run_cage"]
+
+Method = Literal["analytic", "learned", "both"]
+METHODS: tuple[Method, ...] = ("analytic", "learned", "both")
+
+# Returns the predictor of a version (None: the current default) and the milliseconds its load took
+# (0 when it came from a cache). The CLI reads the store each time, the service keeps loaded versions.
+PredictorSource = Callable[[str | None], "tuple[StoredPredictor, float]"]
+
+
+@dataclass(frozen=True)
+class CageRequest:
+    """What to compute. Exactly one of ``polygon_mm`` and ``image`` is given."""
+
+    method: Method = "analytic"
+    polygon_mm: Any = None
+    image: bytes | None = None
+    mask: bytes | None = None
+    mm_per_px: float = 1.0
+    roi: tuple[int, int, int, int] | None = None
+    polarity: Polarity = Polarity.AUTO
+    grabcut: bool = False
+    max_bytes: int = DEFAULT_MAX_BYTES
+    max_pixels: int = DEFAULT_MAX_PIXELS
+    pin_radius_mm: float = 0.0
+    grid_shape: tuple[int, int, int] | None = None
+    tolerance_mm: float | None = None
+    clearance_mm: float = 2.0
+    stroke_mm: float = 150.0
+    model_version: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise InvalidInputError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if (self.polygon_mm is None) == (self.image is None):
+            raise InvalidInputError("give exactly one of a polygon (polygon_mm) and an image")
+        if not self.mm_per_px > 0:
+            raise InvalidInputError(f"mm_per_px must be > 0, got {self.mm_per_px!r}")
+        if not self.pin_radius_mm >= 0:
+            raise InvalidInputError(f"pin_radius_mm must be >= 0, got {self.pin_radius_mm!r}")
+
+
+@dataclass
+class CageOutcome:
+    document: dict[str, Any]
+    result: CagingResult | None = None
+    pins: list[PinConfiguration] = field(default_factory=list)
+    found: ImageSilhouette | None = None
+    version: str | None = None
+
+
+def run_cage(request: CageRequest, predictors: PredictorSource | None = None) -> CageOutcome:
+    """Compute what ``request`` asks for.
+
+    Raises
+    ------
+    InvalidInputError, ImageError, SegmentationError
+        Bad input; the message names what is wrong.
+    StoreError
+        ``learned`` or ``both`` and the model cannot be loaded (no default, unknown or corrupt version).
+    """
+    from app.report import (
+        add_learned,
+        caging_document,
+        learned_document,
+        silhouette_document,
+    )
+
+    started = time.perf_counter()
+    found = None
+    if request.image is not None:
+        found = image_silhouette(
+            request.image,
+            request.mm_per_px,
+            roi=request.roi,
+            mask_data=request.mask,
+            polarity=request.polarity,
+            grabcut=request.grabcut,
+            max_bytes=request.max_bytes,
+            max_pixels=request.max_pixels,
+        )
+        points = found.silhouette.polygon_mm
+    else:
+        points = request.polygon_mm
+    learned = None
+    if request.method in ("learned", "both"):
+        if predictors is None:
+            raise InvalidInputError(f"method {request.method!r} needs a model store")
+        stored, load_ms = predictors(request.model_version)
+        learned = (stored, stored.predictor.predict(points), load_ms)
+    image_ms = {} if found is None else {f"image_{k}": v for k, v in found.timings_ms.items() if k != "total"}
+    if request.method == "learned":
+        assert learned is not None
+        doc = learned_document(points, learned[0].version, learned[1], request.pin_radius_mm)
+        doc["timings_ms"] = (
+            {k: round(v, 3) for k, v in image_ms.items()}
+            | {"load_model": round(learned[2], 3)}
+            | doc["timings_ms"]
+        )
+        outcome = CageOutcome(doc, found=found, version=learned[0].version)
+    else:
+        result = caging_set(
+            points,
+            pin_radius=request.pin_radius_mm,
+            grid_shape=request.grid_shape,
+            tolerance_mm=request.tolerance_mm,
+        )
+        t_pins = time.perf_counter()
+        pins = pin_configurations(result, clearance_mm=request.clearance_mm, stroke_mm=request.stroke_mm)
+        extra = image_ms | {"pins": 1e3 * (time.perf_counter() - t_pins)}
+        doc = caging_document(result, pins, extra, request.mm_per_px if found is not None else None)
+        version = None
+        if learned is not None:
+            add_learned(doc, result, learned[0].version, learned[1], learned[2])
+            version = learned[0].version
+        outcome = CageOutcome(doc, result, pins, found, version)
+    if found is not None:
+        outcome.document["object"]["image"] = silhouette_document(found)
+    outcome.document["method"] = request.method
+    outcome.document["timings_ms"]["total"] = round(1e3 * (time.perf_counter() - started), 3)
+    return outcome
