@@ -46,17 +46,69 @@ def test_smoke_script_runs_against_this_install() -> None:
     assert "smoke test passed" in out.stdout
 
 
-def test_default_command_runs() -> None:
+def test_default_command_is_the_service_and_it_serves(tmp_path: Path) -> None:
+    """The image runs `cagenet serve`; docker/serve_smoke.py (run at build time) starts it and computes a
+    caging set over HTTP. Here it runs against this install, on a copy of the shipped store."""
     entry = json.loads(re.search(r"^ENTRYPOINT (\[.*\])$", DOCKERFILE, re.M).group(1))  # type: ignore[union-attr]
     cmd = json.loads(re.search(r"^CMD (\[.*\])$", DOCKERFILE, re.M).group(1))  # type: ignore[union-attr]
-    argv = [
-        shutil.which(entry[0]) or str(Path(sys.executable).parent / entry[0]),
-        *cmd[:-1],
-        str(ROOT / cmd[-1]),
-    ]
-    out = subprocess.run(argv, capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr
-    assert "caged" in out.stdout
+    assert [*entry, *cmd] == ["cagenet", "serve"]
+    store = tmp_path / "model_store"
+    shutil.copytree(ROOT / "model_store", store)
+    env = {
+        "PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin",
+        "HOME": str(tmp_path),
+        "CAGENET_STORE": str(store),
+        "CAGENET_RESULTS_DIR": str(tmp_path / "results"),
+    }
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "docker" / "serve_smoke.py")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "serve smoke test passed" in out.stdout
+
+
+def test_dependency_layer_lists_the_runtime_requirements() -> None:
+    import tomllib
+
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "docker" / "requirements.py"), str(ROOT / "pyproject.toml")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert out.stdout.split("\n")[:-1] == project["dependencies"]
+
+
+def test_healthcheck_probes_a_real_route() -> None:
+    from fastapi.testclient import TestClient
+
+    from app.api import Settings, create_app
+
+    url = re.search(r"http://127\.0\.0\.1:8000(/\w+)", DOCKERFILE)
+    assert url is not None
+    assert "EXPOSE 8000" in DOCKERFILE and "CAGENET_PORT=8000" in DOCKERFILE
+    with TestClient(create_app(Settings(store=ROOT / "model_store"))) as client:
+        assert client.get(url.group(1)).status_code == 200
+
+
+def test_compose_file_is_consistent() -> None:
+    import yaml
+
+    compose = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())
+    api, proxy = compose["services"]["api"], compose["services"]["proxy"]
+    assert (ROOT / "docker" / api["build"]["context"] / api["build"]["dockerfile"]).is_file()
+    assert api["deploy"]["replicas"] >= 2
+    mounts = {v.split(":")[1] for v in api["volumes"]}
+    assert {api["environment"]["CAGENET_STORE"], api["environment"]["CAGENET_RESULTS_DIR"]} <= mounts
+    conf = proxy["volumes"][0].split(":")[0]
+    assert (ROOT / "docker" / conf).is_file()
+    assert "proxy_pass $api" in (ROOT / "docker" / conf).read_text()
+    assert "ports" not in api, "the replicas are reached through the proxy's one port"
 
 
 @pytest.mark.parametrize("line", [ln for ln in DOCKERFILE.splitlines() if ln.startswith("FROM ")])
