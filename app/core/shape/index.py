@@ -95,12 +95,16 @@ class ShapeIndex:
         """Number of stored views."""
         return len(self.descriptors)
 
-    def cheap_distances(self, descriptor: ShapeDescriptor) -> FloatArray:
-        """(N,) shortlist distance of ``descriptor`` to every view (with mirror: the better of the two)."""
+    def cheap_distances(
+        self, descriptor: ShapeDescriptor, flipped: ShapeDescriptor | None = None
+    ) -> FloatArray:
+        """(N,) shortlist distance of ``descriptor`` to every view (with mirror: the better of the two;
+        ``flipped`` is its mirror image when the caller has it)."""
         self._check(descriptor)
         queries = [descriptor.sqrt_histograms]
         if self.settings.mirror:
-            queries.append(mirrored(descriptor, self.settings).sqrt_histograms)
+            flip = mirrored(descriptor, self.settings) if flipped is None else flipped
+            queries.append(flip.sqrt_histograms)
         q = np.concatenate(queries, axis=0).astype(np.float32)
         r, n = len(queries), self.settings.n_points
         out = np.empty(len(self))
@@ -145,10 +149,15 @@ class ShapeIndex:
             isinstance(shortlist, bool) or not isinstance(shortlist, int) or shortlist < 1
         ):
             raise InvalidInputError(f"shortlist must be a positive integer or None, got {shortlist!r}")
-        cheap = self.cheap_distances(descriptor)
+        # the query's mirror image once, not once per view
+        flip = mirrored(descriptor, self.settings) if self.settings.mirror else None
+        cheap = self.cheap_distances(descriptor, flip)
         order = np.argsort(cheap, kind="stable")
         chosen = order if shortlist is None else order[:shortlist]
-        matched = {int(i): match(descriptor, self.descriptors[int(i)], self.settings) for i in chosen}
+        matched = {
+            int(i): match(descriptor, self.descriptors[int(i)], self.settings, a_mirrored=flip)
+            for i in chosen
+        }
         hits = [
             IndexHit(
                 index=i,

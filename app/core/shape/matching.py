@@ -484,7 +484,13 @@ def _check_pair(a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSe
             )
 
 
-def match(a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettings | None = None) -> ShapeMatch:
+def match(
+    a: ShapeDescriptor,
+    b: ShapeDescriptor,
+    settings: ShapeContextSettings | None = None,
+    *,
+    a_mirrored: ShapeDescriptor | None = None,
+) -> ShapeMatch:
     """Match shape ``a`` onto shape ``b`` (Belongie, Malik & Puzicha 2002; SPEC §5).
 
     Parameters
@@ -493,6 +499,9 @@ def match(a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettings
         Described with ``settings`` (same ``descriptor_key()``).
     settings : ShapeContextSettings, optional
         Defaults to ``ShapeContextSettings()``.
+    a_mirrored : ShapeDescriptor, optional
+        ``mirrored(a, settings)``, when the caller matches one query against many views and has it
+        already (its histograms cost as much as a match's cost matrix).
 
     Returns
     -------
@@ -509,7 +518,7 @@ def match(a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettings
         return _finish(a, b, settings, _refine(a, b, settings, _first(a, b, settings)))
     # Only the orientation with the lower unwarped d_p is refined: on 490 MPEG-7 shapes this gave
     # the bull's-eye of refining both (89.57 vs 89.59 %) at 30 % less time.
-    a_flip = mirrored(a, settings)
+    a_flip = mirrored(a, settings) if a_mirrored is None else a_mirrored
     plain, flip = _first(a, b, settings), _first(a_flip, b, settings)
     if plain.distance <= flip.distance:
         return _finish(a, b, settings, _refine(a, b, settings, plain))

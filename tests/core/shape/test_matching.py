@@ -169,3 +169,16 @@ def test_mpeg7_shapes_are_closest_to_their_own_class() -> None:
         same = match(queries[c], mates[c]).distance
         others = [match(queries[c], mates[o]).distance for o in MPEG7_CLASSES if o != c]
         assert same < min(others), c
+
+
+@settings(max_examples=15, deadline=None)
+@given(random_contours, random_contours)
+def test_a_supplied_mirror_image_gives_the_same_match(a, b) -> None:
+    from app.core.shape.descriptor import mirrored
+
+    s = ShapeContextSettings()
+    da, db = describe(a, s), describe(b, s)
+    plain = match(da, db, s)
+    supplied = match(da, db, s, a_mirrored=mirrored(da, s))
+    assert supplied.distance == plain.distance and supplied.mirrored == plain.mirrored
+    assert np.array_equal(supplied.pairs, plain.pairs)
