@@ -14,6 +14,13 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /srv/cagenet
 
+# OpenMP for numba's thread-safe parallel layer: the service runs kernels from concurrent requests.
+# Unpinned on purpose: the base image's Debian release decides the GCC runtime's version.
+# hadolint ignore=DL3008
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libgomp1 \
+    && rm -rf /var/lib/apt/lists/*
+
 # Dependencies first, from pyproject.toml alone: this layer is rebuilt only when they change.
 COPY pyproject.toml README.md ./
 COPY docker/requirements.py ./docker/requirements.py

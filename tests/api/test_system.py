@@ -78,3 +78,18 @@ def test_settings_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("CAGENET_GRID", "[20, 21, 36]")
     with pytest.raises(ValueError, match="odd"):
         Settings()
+
+
+def test_concurrent_requests_run_on_a_thread_safe_numba_layer(client: TestClient) -> None:
+    """Requests run in a thread pool; numba's workqueue layer aborts on concurrent parallel launches."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import numba
+
+    def one(_: int) -> int:
+        r = client.post("/v1/cages", json={"polygon_mm": RECTANGLE, "method": "analytic"})
+        return r.status_code
+
+    with ThreadPoolExecutor(4) as pool:
+        assert list(pool.map(one, range(8))) == [200] * 8
+    assert numba.threading_layer() in ("omp", "tbb")
