@@ -33,9 +33,10 @@ class Readiness:
 class PredictorCache:
     """Verified predictors by version, at most ``capacity`` of them (each holds its views' descriptors)."""
 
-    def __init__(self, store: ModelStore, capacity: int = 4) -> None:
+    def __init__(self, store: ModelStore, capacity: int = 4, match_threads: int = 1) -> None:
         self.store = store
         self.capacity = capacity
+        self.match_threads = match_threads
         self._loaded: OrderedDict[str, StoredPredictor] = OrderedDict()
         self._lock = threading.Lock()
         self._last_good_default: str | None = None
@@ -79,6 +80,7 @@ class PredictorCache:
         if stored.version != version:  # the pointer moved between the two reads
             version = stored.version
         predictor = predictor_from_version(stored)
+        predictor.predictor.match_threads = self.match_threads
         with self._lock:
             self._loaded[version] = predictor
             while len(self._loaded) > self.capacity:

@@ -41,6 +41,12 @@ class Settings(BaseSettings):
         description="folder shared by the workers for recent result documents (default: a temporary "
         "folder named after the store, so the workers of one service share it)",
     )
+    match_threads: int = Field(
+        2,
+        ge=1,
+        le=64,
+        description="threads for one prediction's shape-context matches (latency; same result)",
+    )
     label_workers: int = Field(1, ge=1, le=64, description="processes for knowledge-base labels")
     sync_label_seconds: float = Field(
         3.0,

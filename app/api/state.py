@@ -38,7 +38,7 @@ class ServiceState:
             settings=settings,
             store=store,
             objects=ObjectStore(settings.resolved_objects_dir),
-            predictors=PredictorCache(store),
+            predictors=PredictorCache(store, match_threads=settings.match_threads),
             results=ResultCache(settings.recent_results, settings.resolved_results_dir),
             jobs=JobRegistry(),
             metrics=Metrics(),

@@ -120,7 +120,16 @@ class ZeroShotPredictor:
         For each view, its task's column in ``model.S``.
     view_names : sequence of str
     settings : ZeroShotSettings
+
+    Attributes
+    ----------
+    match_threads : int
+        Threads for the shape-context matches of one prediction (a runtime choice of the caller, not
+        a hyperparameter: the result is the same). 1 by default; a service answering one request at a
+        time on idle cores sets 2 to nearly halve the latency.
     """
+
+    match_threads: int = 1
 
     def __init__(
         self,
@@ -151,7 +160,7 @@ class ZeroShotPredictor:
     def similarities(self, descriptor: ShapeDescriptor) -> tuple[FloatArray, list[SimilarityScore]]:
         """Per task the best Sv over its views (-inf for a task none of whose views was shortlisted),
         and the best view of every task, most similar first."""
-        hits = self._index.query(descriptor, shortlist=self.settings.shortlist)
+        hits = self._index.query(descriptor, shortlist=self.settings.shortlist, threads=self.match_threads)
         best = np.full(self.model.n_tasks, -np.inf)
         best_hit: dict[int, SimilarityScore] = {}
         for hit in hits:

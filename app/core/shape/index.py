@@ -14,6 +14,7 @@ The cascade:
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,7 +128,13 @@ class ShapeIndex:
                 f"({self.settings.descriptor_key()})"
             )
 
-    def query(self, descriptor: ShapeDescriptor, shortlist: int | None = DEFAULT_SHORTLIST) -> list[IndexHit]:
+    def query(
+        self,
+        descriptor: ShapeDescriptor,
+        shortlist: int | None = DEFAULT_SHORTLIST,
+        *,
+        threads: int = 1,
+    ) -> list[IndexHit]:
         """Rank every stored view by its similarity to ``descriptor``.
 
         Parameters
@@ -138,6 +145,10 @@ class ShapeIndex:
         shortlist : int or None
             How many views (lowest cheap distance) get the full match; None matches every view
             (exhaustive, the cheap stage only fills ``cheap_distance``).
+        threads : int
+            Threads for the full matches. The matching kernels release the GIL (three quarters of a
+            match's time), so two threads on two idle cores nearly halve one query's latency; under
+            concurrent queries they only add contention, so the default is 1. Same result either way.
 
         Returns
         -------
@@ -154,10 +165,18 @@ class ShapeIndex:
         cheap = self.cheap_distances(descriptor, flip)
         order = np.argsort(cheap, kind="stable")
         chosen = order if shortlist is None else order[:shortlist]
-        matched = {
-            int(i): match(descriptor, self.descriptors[int(i)], self.settings, a_mirrored=flip)
-            for i in chosen
-        }
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise InvalidInputError(f"threads must be a positive integer, got {threads!r}")
+
+        def one(i: int) -> ShapeMatch:
+            return match(descriptor, self.descriptors[i], self.settings, a_mirrored=flip)
+
+        views = [int(i) for i in chosen]
+        if threads == 1 or len(views) < 2:
+            matched = {i: one(i) for i in views}
+        else:
+            with ThreadPoolExecutor(min(threads, len(views))) as pool:
+                matched = dict(zip(views, pool.map(one, views), strict=True))
         hits = [
             IndexHit(
                 index=i,

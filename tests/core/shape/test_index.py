@@ -71,3 +71,15 @@ def test_bad_use_is_refused(index: ShapeIndex) -> None:
         index.query(other)
     with pytest.raises(InvalidInputError, match="other settings"):
         ShapeIndex([other], SETTINGS)
+
+
+@pytest.mark.parametrize("shortlist", [None, 3])
+def test_threaded_matching_gives_the_same_ranking(index: ShapeIndex, shortlist: int | None) -> None:
+    query = index.descriptors[1]
+    serial = index.query(query, shortlist)
+    threaded = index.query(query, shortlist, threads=3)
+    assert [(h.index, h.distance, h.cheap_distance) for h in serial] == [
+        (h.index, h.distance, h.cheap_distance) for h in threaded
+    ]
+    with pytest.raises(InvalidInputError, match="threads"):
+        index.query(query, shortlist, threads=0)
