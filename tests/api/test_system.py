@@ -88,8 +88,9 @@ def test_concurrent_requests_run_on_a_thread_safe_numba_layer(client: TestClient
 
     def one(_: int) -> int:
         r = client.post("/v1/cages", json={"polygon_mm": RECTANGLE, "method": "analytic"})
-        return r.status_code
+        status: int = r.status_code
+        return status
 
     with ThreadPoolExecutor(4) as pool:
         assert list(pool.map(one, range(8))) == [200] * 8
-    assert numba.threading_layer() in ("omp", "tbb")
+    assert numba.threading_layer() in ("omp", "tbb")  # type: ignore[attr-defined]
