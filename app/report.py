@@ -259,16 +259,25 @@ def learned_caging_set_document(learned: LearnedCaging) -> Json:
     """The caging-set object of a prediction: the analytic one's keys; what the model does not predict
     (basin volume, spill depth) is null."""
     x0, y0, theta0 = learned.stable_config
+    if learned.grasps_object:
+        status = "caged"
+        reason = "predicted by the model" + (
+            ": no stored view is similar, the nearest object's code was used" if learned.extrapolated else ""
+        )
+    else:
+        # the prediction is reported (a caller may want to see it) but never offered as a cage
+        status = "no_cage"
+        reason = "the model's predicted stable grasp misses the object (the pins do not touch it there)"
     return {
-        "status": "caged",
-        "reason": "predicted by the model"
-        + (": no stored view is similar, the nearest object's code was used" if learned.extrapolated else ""),
+        "status": status,
+        "reason": reason,
         "polygon": _ring(learned.polygon),
         "area": _r(learned.area),
         "volume": None,
         "stable_config": _config((x0, y0, theta0)),
         "spill_depth": None,
         "extrapolated": learned.extrapolated,
+        "g_at_stable_mm": _r(learned.g_at_stable) if learned.grasps_object else None,
     }
 
 

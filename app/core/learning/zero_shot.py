@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from app.core.geometry import FloatArray, as_polygon, polygon_area
+from app.core.geometry import FloatArray, as_polygon, polygon_area, polygon_centroid
+from app.core.grasping import grasp_function
 from app.core.learning.features import (
     canonical_polygon,
     decode_label,
@@ -86,7 +87,9 @@ class LearnedCaging:
     ``polygon`` (m_y, 2) [x mm, theta rad]: the section at y = ``stable_config[1]``; ``stable_config``
     (x mm, y mm, theta rad) the predicted stable grasp X0; ``label`` the raw prediction (canonical
     frame, SPEC §6); ``weights`` (T,) the task weights used, for ``task_names``; ``similarities`` every
-    task's best view, most similar first.
+    task's best view, most similar first. ``g_at_stable`` is the exact g (mm, zero pin radius) of the
+    object at the predicted X0: infinite when the predicted grasp misses the object, which no learned
+    section can be a cage around.
     """
 
     polygon: FloatArray = field(repr=False)
@@ -100,6 +103,12 @@ class LearnedCaging:
     scale_mm: float
     alpha: float
     timings_ms: dict[str, float]
+    g_at_stable: float = math.inf
+
+    @property
+    def grasps_object(self) -> bool:
+        """The predicted X0 puts all four pins on the object (finite g)."""
+        return math.isfinite(self.g_at_stable)
 
 
 @dataclass(frozen=True)
@@ -201,6 +210,9 @@ class ZeroShotPredictor:
         # the canonical offset (x0, y0) of the gripper from the centroid is the same in the input frame:
         # configurations are relative to the object's centroid in both (features.section_to_input)
         area = abs(polygon_area(polygon_input))
+        # A check the regression cannot make: do the pins at the predicted X0 touch the object at all?
+        centred = points - polygon_centroid(points)
+        g_x0 = float(grasp_function(centred, (x0, y0, theta_input))[0])
         t4 = time.perf_counter()
         return LearnedCaging(
             polygon=polygon_input,
@@ -213,6 +225,7 @@ class ZeroShotPredictor:
             extrapolated=extrapolated,
             scale_mm=scale,
             alpha=frame.alpha,
+            g_at_stable=g_x0,
             timings_ms={
                 "features": 1e3 * (t1 - t0),
                 "similarity": 1e3 * (t2 - t1),
