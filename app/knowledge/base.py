@@ -434,7 +434,10 @@ def _polygons_from_json(path: Path) -> tuple[str, str, list[Any], list[float] | 
     Accepted: ``{"name", "description"?, "views": [{"polygon_mm": [[x, y], ...], "probability"?}, ...]}``
     or one view as ``{"name"?, "points": [[x, y], ...]}`` (the golden reference-shape format).
     """
-    doc = json.loads(path.read_text(encoding="utf-8"))
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise InvalidInputError(f"{path}: not a JSON object file ({error})") from None
     if not isinstance(doc, dict):
         raise InvalidInputError(f"{path}: expected a JSON object")
     name = str(doc.get("name", path.stem))

@@ -21,7 +21,7 @@ Metrics, per test view, in the normalised plane (x / l, theta) of SPEC §3 (l = 
   (``app.core.squeeze.squeeze``) ends at that member's X0 by ``classify_squeeze``: within two grid
   cells of X0 in each of x, y and theta, or in a cell of the basin's region with g no more than the
   persistence tolerance delta = dx + dy above g(X0). The grid is the label's (default 81 x 81 x 180
-  refined for thin parts, so two cells are about 2 % of the object's radius and 4 degrees).
+  refined for thin parts, so two cells are at most 5 % of the object's radius R and 4 degrees).
 * views **without a cage** in truth are counted apart: every method here predicts a cage there (a
   false cage). ``nearest_uncaged`` records whether the most similar stored view has no cage either,
   the signal a rejection rule could use.
@@ -466,7 +466,7 @@ class EvaluationReport:
     def markdown(self) -> str:
         """The tables: overall (methods x metrics), per object (IoU / success), no-cage views, curve."""
         out = [f"### {self.protocol}: train {self.knowledge_base}, test {self.test_set}", ""]
-        if self.overall:
+        if self.overall and self.views:  # the curve has no per-view rows
             out += [
                 "| method | objects | views (caged) | IoU | precision | abs dx / l | abs dθ (deg) "
                 "| start inside | success | false cages |",

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from app.core.geometry import canonical_frame
+from app.errors import InvalidInputError
 from app.knowledge import KnowledgeBase, build_knowledge_base, object_from_polygons
 from app.knowledge import labels as labels_module
+from app.knowledge.base import knowledge_base_from_folder
 from app.knowledge.labels import Label, label_key
 from app.knowledge.meshes import carton
 from tests import shapes
@@ -95,3 +97,9 @@ def test_object_from_polygons_checks_probabilities() -> None:
     assert obj.views[0].probability == 1.0 and obj.views[0].caged
     with pytest.raises(ValueError, match="probabilities"):
         object_from_polygons("sq", [shapes.square()], [0.0], settings=COARSE)
+
+
+def test_a_malformed_polygons_file_is_a_clear_error(tmp_path: Path, kb_cache: Path) -> None:
+    (tmp_path / "broken.json").write_text("{nope")
+    with pytest.raises(InvalidInputError, match=r"broken\.json: not a JSON object file"):
+        knowledge_base_from_folder(tmp_path, cache_dir=kb_cache, progress=False)
