@@ -1,0 +1,515 @@
+"""Load on the HTTP service over loopback (issue 6, "Numbers"), printed as markdown tables.
+
+1. ``POST /v1/cages`` with one 640 x 480 PNG (a photo-like rendering of the built-in novel mug, padded
+   with its own background), ``method`` learned, then both, at concurrency 1 and 8, against a server
+   with 1 and with 2 workers: latency p50 / p90 / p99 (client side, request sent to answer read), the
+   service's own ``timings_ms.total`` p50, throughput, errors. A cell stops at ``--requests`` answers or
+   ``--cell-seconds``, whichever comes first.
+2. Resident memory of the server (the uvicorn process and its worker processes, from psutil when
+   installed, else ``/proc/<pid>/status`` VmRSS) after 100 requests and after ``--rss-requests`` (3
+   learned to 1 both, concurrency 8, bounded by ``--rss-seconds``) on the ``--rss-workers`` server,
+   and after the cells on the others.
+
+Bars (issue 6): learned p50 <= 50 ms, both p50 <= 150 ms, >= 20 req/s for both with 2 workers at
+concurrency 8, RSS after 2,000 requests within 50 MB of the RSS after 100.
+
+Each server is ``python -m app.cli serve`` on a free loopback port over a temporary copy of
+``model_store/``, in its own process group, killed at the end. The load comes from
+``app.client.AsyncCagenetClient`` (keep-alive connections, one per request in flight) in this process,
+which shares the machine with the server: on a 2-core machine the client's CPU is the server's too.
+
+Run from the repository root: ``python bench/bench_api.py [--requests N] [--cell-seconds S]
+[--rss-requests N] [--rss-seconds S] [--workers 1 2] [--rss-workers W] [--quick]``. The default run
+takes about 5 minutes. Wall-clock on whatever else the machine is doing; the script asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import os
+import platform
+import shutil
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from app.client import AsyncCagenetClient, CagenetClient, CagenetClientError, Method  # noqa: E402
+
+WIDTH, HEIGHT = 640, 480
+MM_PER_PX = 0.35
+BAR_LEARNED_P50_MS = 50.0
+BAR_BOTH_P50_MS = 150.0
+BAR_BOTH_2W_C8_RPS = 20.0
+BAR_RSS_GROWTH_MB = 50.0
+RSS_FIRST = 100
+START_TIMEOUT_S = 120.0
+
+
+# ---------------------------------------------------------------------------------------------------
+# the image and the server
+
+
+def bench_image() -> bytes:
+    """The 640 x 480 PNG: the novel mug's most probable view, drawn at MM_PER_PX, padded by reflection
+    (the background's gradient and noise continue; no frame appears that could pass for an object)."""
+    import cv2
+
+    from app.knowledge import build_knowledge_base, render_view
+
+    view = build_knowledge_base("novel", objects=["mug"], workers=1, progress=False).objects[0].views[0]
+    rgb = render_view(view.polygon_mm, mm_per_px=MM_PER_PX, angle_rad=0.6, seed=1).rgb
+    h, w = rgb.shape[:2]
+    if h > HEIGHT or w > WIDTH:
+        raise SystemExit(f"the rendering is {w} x {h} px: lower MM_PER_PX")
+    top, left = (HEIGHT - h) // 2, (WIDTH - w) // 2
+    bgr = cv2.copyMakeBorder(
+        rgb[:, :, ::-1], top, HEIGHT - h - top, left, WIDTH - w - left, cv2.BORDER_REFLECT_101
+    )
+    ok, buffer = cv2.imencode(".png", bgr)
+    assert ok
+    return bytes(buffer.tobytes())
+
+
+@dataclass
+class Server:
+    workers: int
+    url: str
+    process: subprocess.Popen[bytes]
+    log: Path
+    requests: int = 0  # POST /v1/cages sent so far
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+def _stop(process: subprocess.Popen[bytes]) -> None:
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(process.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            process.wait(15.0)
+            break
+        except subprocess.TimeoutExpired:
+            continue
+    with suppress(ProcessLookupError):  # workers that outlived the supervisor
+        os.killpg(process.pid, signal.SIGKILL)
+
+
+@contextmanager
+def serve(folder: Path, workers: int, settings: dict[str, str]) -> Iterator[Server]:
+    store = folder / f"store-{workers}w"
+    shutil.copytree(
+        ROOT / "model_store", store, ignore=shutil.ignore_patterns(".results", "store.lock", ".tmp-*")
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAGENET_")}
+    env |= {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"} | settings
+    port = _free_port()
+    log = folder / f"server-{workers}w.log"
+    with log.open("wb") as out:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--workers", str(workers)]
+            + ["--store", str(store), "--log-level", "warning"],
+            cwd=ROOT,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+    try:
+        with CagenetClient(f"http://127.0.0.1:{port}") as client:
+            deadline = time.monotonic() + START_TIMEOUT_S
+            while process.poll() is None:
+                try:
+                    if client.ready()["ready"]:
+                        break
+                except CagenetClientError:
+                    if time.monotonic() > deadline:
+                        raise
+                time.sleep(0.1)
+        if process.poll() is not None:
+            raise SystemExit(f"the {workers}-worker server exited:\n{log.read_text(errors='replace')}")
+        yield Server(workers, f"http://127.0.0.1:{port}", process, log)
+    finally:
+        _stop(process)
+
+
+# ---------------------------------------------------------------------------------------------------
+# memory
+
+
+def _children(pid: int) -> list[int]:
+    found: list[int] = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        # pid (comm) state ppid ...: comm may hold spaces and parentheses, so split after the last ')'
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            found.append(int(entry.name))
+    return found
+
+
+def process_rss(pid: int) -> dict[int, int]:
+    """RSS in bytes of ``pid`` and every process under it (uvicorn's workers and their helpers)."""
+    try:
+        import psutil  # type: ignore[import-untyped, unused-ignore]
+    except ImportError:
+        psutil = None
+    if psutil is not None:
+        root = psutil.Process(pid)
+        out: dict[int, int] = {}
+        for p in [root, *root.children(recursive=True)]:
+            with suppress(psutil.Error):
+                out[p.pid] = int(p.memory_info().rss)
+        return out
+    sizes: dict[int, int] = {}
+    todo = [pid]
+    while todo:
+        current = todo.pop()
+        try:
+            status = Path(f"/proc/{current}/status").read_text()
+        except OSError:
+            continue
+        for line in status.splitlines():
+            if line.startswith("VmRSS:"):
+                sizes[current] = int(line.split()[1]) * 1024
+        todo.extend(_children(current))
+    return sizes
+
+
+@dataclass(frozen=True)
+class Memory:
+    workers: int
+    when: str
+    requests: int
+    total_mb: float
+    largest_mb: float
+    processes: int
+
+
+def measure_memory(server: Server, when: str) -> Memory:
+    sizes = process_rss(server.process.pid)
+    # with workers, the supervisor (and multiprocessing's tracker) are small; the workers hold the models
+    workers = (
+        [v for k, v in sizes.items() if k != server.process.pid]
+        if server.workers > 1
+        else list(sizes.values())
+    )
+    return Memory(
+        server.workers,
+        when,
+        server.requests,
+        sum(sizes.values()) / 2**20,
+        max(workers or [0]) / 2**20,
+        len(sizes),
+    )
+
+
+# ---------------------------------------------------------------------------------------------------
+# load
+
+
+@dataclass
+class Cell:
+    workers: int
+    method: str
+    concurrency: int
+    latencies_s: list[float] = field(default_factory=list)
+    server_ms: list[float] = field(default_factory=list)
+    stages_ms: dict[str, list[float]] = field(default_factory=dict)
+    errors: list[str] = field(default_factory=list)
+    wall_s: float = math.nan
+
+    def percentile_ms(self, q: float) -> float:
+        """Nearest-rank percentile of the latencies."""
+        if not self.latencies_s:
+            return math.nan
+        ordered = sorted(self.latencies_s)
+        return 1e3 * ordered[min(len(ordered) - 1, max(0, math.ceil(q / 100 * len(ordered)) - 1))]
+
+    @property
+    def throughput(self) -> float:
+        return len(self.latencies_s) / self.wall_s if self.wall_s > 0 else math.nan
+
+
+async def load(
+    server: Server,
+    png: bytes,
+    methods: list[Method],
+    concurrency: int,
+    count: int,
+    seconds: float,
+    cell: Cell | None = None,
+) -> Cell:
+    """``count`` POSTs (methods in turn) from ``concurrency`` requests in flight, for at most ``seconds``."""
+    cell = cell if cell is not None else Cell(server.workers, "+".join(methods), concurrency)
+    issued = 0
+    async with AsyncCagenetClient(server.url, timeout=120.0) as client:
+        started = time.perf_counter()
+        deadline = started + seconds
+
+        async def one_at_a_time() -> None:
+            nonlocal issued
+            while issued < count and time.perf_counter() < deadline:
+                method = methods[issued % len(methods)]
+                issued += 1
+                server.requests += 1
+                sent = time.perf_counter()
+                try:
+                    doc = await client.cage_image(png, mm_per_px=MM_PER_PX, method=method)
+                except CagenetClientError as error:
+                    cell.errors.append(str(error))
+                    continue
+                cell.latencies_s.append(time.perf_counter() - sent)
+                timings = doc["timings_ms"]
+                cell.server_ms.append(float(timings["total"]))
+                for stage, ms in timings.items():
+                    cell.stages_ms.setdefault(stage, []).append(float(ms))
+
+        await asyncio.gather(*(one_at_a_time() for _ in range(concurrency)))
+        cell.wall_s = time.perf_counter() - started
+    return cell
+
+
+def run(
+    server: Server, png: bytes, methods: list[Method], concurrency: int, count: int, seconds: float
+) -> Cell:
+    return asyncio.run(load(server, png, methods, concurrency, count, seconds))
+
+
+# ---------------------------------------------------------------------------------------------------
+# report
+
+
+def machine_line() -> str:
+    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    load_avg = " / ".join(f"{v:.1f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
+    import httpx
+    import uvicorn
+
+    return (
+        f"machine: {platform.machine()}, {os.cpu_count()} CPUs ({affinity} usable), load average "
+        f"{load_avg}, Python {platform.python_version()}, uvicorn {uvicorn.__version__}, httpx "
+        f"{httpx.__version__}, OPENBLAS_NUM_THREADS=1 in the server"
+    )
+
+
+def print_table(columns: list[str], rows: list[list[str]]) -> None:
+    print("| " + " | ".join(columns) + " |")
+    print("|" + "---|" * len(columns))
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+    print()
+
+
+def _ms(v: float) -> str:
+    return "-" if math.isnan(v) else f"{v:.0f}" if v >= 100 else f"{v:.1f}"
+
+
+def _yes(ok: bool) -> str:
+    return "yes" if ok else "no"
+
+
+def report(cells: list[Cell], memory: list[Memory], rss_target: int) -> None:
+    print("## POST /v1/cages, 640 x 480 PNG: latency (ms, client side) and throughput\n")
+    rows = []
+    for c in cells:
+        server_p50 = statistics.median(c.server_ms) if c.server_ms else math.nan
+        rows.append(
+            [
+                str(c.workers),
+                c.method,
+                str(c.concurrency),
+                str(len(c.latencies_s)),
+                str(len(c.errors)),
+                _ms(c.percentile_ms(50)),
+                _ms(c.percentile_ms(90)),
+                _ms(c.percentile_ms(99)),
+                _ms(server_p50),
+                f"{c.throughput:.1f}",
+            ]
+        )
+    print_table(
+        ["workers", "method", "concurrency", "answers", "errors", "p50", "p90", "p99", "server p50", "req/s"],
+        rows,
+    )
+    firsts = [c for c in cells if c.concurrency == 1 and c.workers == cells[0].workers]
+    if firsts:
+        print(f"Median stage timings at concurrency 1, {firsts[0].workers} worker(s) (ms, `timings_ms`):\n")
+        for c in firsts:
+            parts = [
+                f"{stage} {statistics.median(v):.1f}"
+                for stage, v in c.stages_ms.items()
+                if stage != "total" and statistics.median(v) >= 0.5
+            ]
+            print(f"- {c.method}: " + ", ".join(parts))
+        print()
+    for c in cells:
+        if c.errors:
+            print(
+                f"_{c.workers} worker(s), {c.method}, concurrency {c.concurrency}: "
+                f"first error: {c.errors[0]}_\n"
+            )
+
+    print("## Server memory (RSS, MB; all processes: uvicorn and its workers)\n")
+    rows = []
+    for m in memory:
+        base = next((x for x in memory if x.workers == m.workers and x.when == "100 requests"), None)
+        rows.append(
+            [
+                str(m.workers),
+                m.when,
+                f"{m.requests:,}",
+                str(m.processes),
+                f"{m.total_mb:.0f}",
+                f"{m.largest_mb:.0f}",
+                "" if base is None or m is base else f"{m.total_mb - base.total_mb:+.1f}",
+            ]
+        )
+    print_table(
+        ["workers", "after", "requests", "processes", "RSS total", "largest worker", "vs after 100"], rows
+    )
+
+    print("## Bars\n")
+
+    def cell(workers: int, method: str, concurrency: int) -> Cell | None:
+        return next(
+            (c for c in cells if (c.workers, c.method, c.concurrency) == (workers, method, concurrency)), None
+        )
+
+    lines = []
+    for method, bar in (("learned", BAR_LEARNED_P50_MS), ("both", BAR_BOTH_P50_MS)):
+        for workers in sorted({c.workers for c in cells}):
+            c1 = cell(workers, method, 1)
+            if c1 is not None and c1.latencies_s:
+                p50 = c1.percentile_ms(50)
+                lines.append(
+                    f"- {method} p50 <= {bar:g} ms ({workers} worker(s), concurrency 1): "
+                    f"{p50:.1f} ms: {_yes(p50 <= bar)}"
+                )
+    c8 = cell(2, "both", 8)
+    if c8 is not None:
+        lines.append(
+            f"- >= {BAR_BOTH_2W_C8_RPS:g} req/s for both, 2 workers, concurrency 8: "
+            f"{c8.throughput:.1f} req/s: {_yes(c8.throughput >= BAR_BOTH_2W_C8_RPS)}"
+        )
+    for m in memory:
+        base = next((x for x in memory if x.workers == m.workers and x.when == "100 requests"), None)
+        if m.when != "the RSS run" or base is None:
+            continue
+        growth = m.total_mb - base.total_mb
+        reached = "" if m.requests >= rss_target else f" (time bound: {rss_target:,} not reached)"
+        lines.append(
+            f"- RSS after {m.requests:,} requests within {BAR_RSS_GROWTH_MB:g} MB of after {base.requests:,} "
+            f"({m.workers} worker(s)){reached}: {growth:+.1f} MB: {_yes(growth <= BAR_RSS_GROWTH_MB)}"
+        )
+    print("\n".join(lines) + "\n")
+
+
+# ---------------------------------------------------------------------------------------------------
+
+
+def bench_server(
+    folder: Path, workers: int, png: bytes, args: argparse.Namespace, cells: list[Cell], memory: list[Memory]
+) -> None:
+    started = time.perf_counter()
+    settings = {} if args.recent_results is None else {"CAGENET_RECENT_RESULTS": str(args.recent_results)}
+    with serve(folder, workers, settings) as server:
+        print(f"_{workers}-worker server ready in {time.perf_counter() - started:.1f} s at {server.url}_\n")
+        warm = run(server, png, ["learned", "both"], 1, 4, 120.0)  # JIT caches, the model
+        if warm.errors:
+            tail = "\n".join(server.log.read_text(errors="replace").splitlines()[-40:])
+            raise SystemExit(f"warm-up failed: {warm.errors[0]}; the server's log ends:\n{tail}")
+        memory.append(measure_memory(server, "warm-up"))
+        mixed: list[Method] = ["learned", "learned", "learned", "both"]
+        run(server, png, mixed, 8, RSS_FIRST - server.requests, 300.0)
+        memory.append(measure_memory(server, "100 requests"))
+        methods: list[Method] = ["learned", "both"]
+        cells.extend(
+            run(server, png, [method], concurrency, args.requests, args.cell_seconds)
+            for method in methods
+            for concurrency in (1, 8)
+        )
+        memory.append(measure_memory(server, "the cells"))
+        if workers == args.rss_workers and args.rss_requests > server.requests:
+            run(server, png, mixed, 8, args.rss_requests - server.requests, args.rss_seconds)
+            memory.append(measure_memory(server, "the RSS run"))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--requests", type=int, default=None, help="answers per cell (default 60, quick 20)")
+    parser.add_argument("--cell-seconds", type=float, default=25.0, help="time bound per cell (default 25)")
+    parser.add_argument(
+        "--rss-requests",
+        type=int,
+        default=None,
+        help="requests before the last RSS (default 2000, quick 300)",
+    )
+    parser.add_argument(
+        "--rss-seconds", type=float, default=180.0, help="time bound of that run (default 180)"
+    )
+    parser.add_argument(
+        "--workers", type=int, nargs="+", default=[1, 2], help="servers to bench (default 1 2)"
+    )
+    parser.add_argument("--rss-workers", type=int, default=2, help="the server that runs --rss-requests")
+    parser.add_argument(
+        "--recent-results",
+        type=int,
+        default=None,
+        help="CAGENET_RECENT_RESULTS for the servers (default: the service's default)",
+    )
+    parser.add_argument("--quick", action="store_true", help="fewer requests")
+    args = parser.parse_args(argv)
+    args.requests = args.requests if args.requests is not None else (20 if args.quick else 60)
+    args.rss_requests = args.rss_requests if args.rss_requests is not None else (300 if args.quick else 2000)
+    if args.requests < 1 or min(args.workers) < 1 or args.rss_requests < RSS_FIRST:
+        raise SystemExit(f"--requests and --workers must be >= 1, --rss-requests >= {RSS_FIRST}")
+
+    print("# HTTP service bench\n")
+    print(machine_line() + "\n")
+    png = bench_image()
+    print(
+        f"image: {WIDTH} x {HEIGHT} PNG, {len(png) / 1e3:.0f} kB, the novel mug at {MM_PER_PX} mm/px; "
+        f"{args.requests} answers or {args.cell_seconds:g} s per cell; RSS after {RSS_FIRST} and after "
+        f"{args.rss_requests:,} requests (at most {args.rss_seconds:g} s) on the "
+        f"{args.rss_workers}-worker server"
+        + ("" if args.recent_results is None else f"; CAGENET_RECENT_RESULTS={args.recent_results}")
+        + "\n"
+    )
+    cells: list[Cell] = []
+    memory: list[Memory] = []
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="cagenet-bench-api-") as tmp:
+        for workers in args.workers:
+            bench_server(Path(tmp), workers, png, args, cells, memory)
+    report(cells, memory, args.rss_requests)
+    print(f"_total {time.perf_counter() - started:.0f} s_")
+
+
+if __name__ == "__main__":
+    main()
