@@ -22,7 +22,15 @@ from app.errors import InvalidInputError
 if TYPE_CHECKING:
     from app.training.models import StoredPredictor
 
-__all__ = ["METHODS", "CageOutcome", "CageRequest", "Method", "PredictorSource", "run_cage"]
+__all__ = [
+    "METHODS",
+    "CageOutcome",
+    "CageRequest",
+    "Method",
+    "PredictorSource",
+    "recompute_exact",
+    "run_cage",
+]
 
 Method = Literal["analytic", "learned", "both"]
 METHODS: tuple[Method, ...] = ("analytic", "learned", "both")
@@ -141,5 +149,35 @@ def run_cage(request: CageRequest, predictors: PredictorSource | None = None) ->
     if found is not None:
         outcome.document["object"]["image"] = silhouette_document(found)
     outcome.document["method"] = request.method
+    # what is needed to recompute this result exactly (a plot or 3-D view on another worker)
+    outcome.document["request"] = {
+        "method": request.method,
+        "pin_radius_mm": request.pin_radius_mm,
+        "grid_shape": None if request.grid_shape is None else list(request.grid_shape),
+        "tolerance_mm": request.tolerance_mm,
+        "clearance_mm": request.clearance_mm,
+        "stroke_mm": request.stroke_mm,
+        "mm_per_px": request.mm_per_px if request.image is not None else None,
+    }
     outcome.document["timings_ms"]["total"] = round(1e3 * (time.perf_counter() - started), 3)
     return outcome
+
+
+def recompute_exact(document: dict[str, Any]) -> CageOutcome:
+    """The exact result behind a stored result document, recomputed from its polygon and request.
+
+    The grid is the one the document reports, so the caging set and pin configurations equal the
+    original ones (the computation is deterministic).
+    """
+    asked = document.get("request", {})
+    grid = document["grid"]
+    return run_cage(
+        CageRequest(
+            polygon_mm=document["object"]["polygon_mm"],
+            pin_radius_mm=document["pin_radius_mm"],
+            grid_shape=(grid["nx"], grid["ny"], grid["nt"]),
+            tolerance_mm=grid["tolerance_mm"],
+            clearance_mm=asked.get("clearance_mm", 2.0),
+            stroke_mm=asked.get("stroke_mm", 150.0),
+        )
+    )

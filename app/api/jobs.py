@@ -1,12 +1,13 @@
 """Long work (labelling an uploaded object's views) as jobs: started by a request, polled by the client.
 
 The jobs of one worker run one at a time on a background thread, so a burst of uploads cannot starve
-the predictions; job records live in this worker's memory (an upload's 202 names the job's URL, and
-the object itself is on disk for every worker).
+the predictions. Each job's record is also written to a folder the workers share (on every change
+of state, and at most every 0.2 s of progress), so a poll that lands on another worker finds it.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -15,9 +16,11 @@ from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 from app.errors import CagenetError
+from app.store.files import replace_file
 
 __all__ = ["Job", "JobRegistry", "ProgressFn"]
 
@@ -53,11 +56,18 @@ class Job:
 
 
 class JobRegistry:
-    def __init__(self, capacity: int = 256) -> None:
+    def __init__(self, capacity: int = 256, folder: Path | None = None) -> None:
         self._jobs: OrderedDict[str, Job] = OrderedDict()
         self._lock = threading.Lock()
         self._capacity = capacity
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cagenet-job")
+        self._folder = folder
+        if folder is not None:
+            folder.mkdir(parents=True, exist_ok=True)
+
+    def _publish(self, job: Job) -> None:
+        if self._folder is not None:
+            replace_file(self._folder / f"{job.id}.json", json.dumps(job.document()).encode())
 
     def submit(self, kind: str, subject: str, work: Callable[[ProgressFn], dict[str, Any]]) -> Job:
         job = Job(uuid.uuid4().hex, kind, subject)
@@ -67,11 +77,17 @@ class JobRegistry:
             for key in finished[: max(0, len(self._jobs) - self._capacity)]:
                 del self._jobs[key]
 
+        last_write = [0.0]
+
         def progress(done: int, total: int) -> None:
             job.done, job.total = done, total
+            if time.monotonic() - last_write[0] >= 0.2:
+                last_write[0] = time.monotonic()
+                self._publish(job)
 
         def run() -> None:
             job.status = "running"
+            self._publish(job)
             try:
                 job.result = work(progress)
                 job.status = "succeeded"
@@ -82,13 +98,28 @@ class JobRegistry:
                 job.error, job.status = f"internal error: {type(error).__name__}", "failed"
             finally:
                 job.finished_s = time.time()
+                self._publish(job)
 
+        self._publish(job)
         self._pool.submit(run)
         return job
 
     def get(self, job_id: str) -> Job | None:
         with self._lock:
             return self._jobs.get(job_id)
+
+    def document(self, job_id: str) -> dict[str, Any] | None:
+        """The job's record from this worker, else from the shared folder."""
+        job = self.get(job_id)
+        if job is not None:
+            return job.document()
+        if self._folder is None or not (len(job_id) == 32 and all(c in "0123456789abcdef" for c in job_id)):
+            return None
+        try:
+            doc: dict[str, Any] = json.loads((self._folder / f"{job_id}.json").read_bytes())
+        except (FileNotFoundError, ValueError):
+            return None
+        return doc
 
     def active_for(self, subject: str) -> Job | None:
         with self._lock:

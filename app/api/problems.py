@@ -98,13 +98,25 @@ def problem_for(error: CagenetError) -> tuple[int, str, str, dict[str, Any]]:
     return 500, "internal", "Internal error", {}
 
 
+def _without_paths(detail: str, request: Request) -> str:
+    """The core's messages name files for a local user; a remote caller gets no server paths."""
+    settings = getattr(getattr(request.app.state, "cagenet", None), "settings", None)
+    if settings is None:
+        return detail
+    for root, label in ((settings.store, "<store>"), (settings.resolved_results_dir, "<results>")):
+        for form in sorted({str(root.resolve()), str(root)}, key=len, reverse=True):
+            if len(form) > 1:
+                detail = detail.replace(form, label)
+    return detail
+
+
 def install_problem_handlers(app: FastAPI) -> None:
     """Make every error path answer with problem+json, validation errors (422) included."""
 
     @app.exception_handler(CagenetError)
     async def _cagenet(request: Request, error: CagenetError) -> JSONResponse:
         status, slug, title, extra = problem_for(error)
-        response = _response(status, slug, title, str(error), request, **extra)
+        response = _response(status, slug, title, _without_paths(str(error), request), request, **extra)
         if status == 503:
             response.headers["Retry-After"] = "5"
         return response

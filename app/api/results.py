@@ -1,5 +1,6 @@
-"""Recent results: the last N in this process's memory (with the objects a plot needs) and their
-documents in a folder the workers share, so any worker answers GET /v1/cages/{id}."""
+"""Recent results: the last few full outcomes in this process's memory (with the objects a plot or a
+3-D view needs: the g landscape alone is ~10 MB), the documents of many more in memory and in a
+folder the workers share, so any worker answers GET /v1/cages/{id}."""
 
 from __future__ import annotations
 
@@ -19,25 +20,30 @@ ID_PATTERN = re.compile(r"[0-9a-f]{32}", re.ASCII)
 
 
 class ResultCache:
-    """Bounded LRU of outcomes in memory; bounded folder of JSON documents on disk."""
+    """Bounded LRUs of outcomes (``outcomes``) and documents (``capacity``); bounded folder on disk."""
 
-    def __init__(self, capacity: int, folder: Path | None) -> None:
+    def __init__(self, capacity: int, folder: Path | None, outcomes: int = 4) -> None:
         self.capacity = capacity
+        self.outcomes = min(outcomes, capacity)
         self.folder = folder
-        self._memory: OrderedDict[str, CageOutcome] = OrderedDict()
+        self._full: OrderedDict[str, CageOutcome] = OrderedDict()
+        self._docs: OrderedDict[str, dict[str, Any]] = OrderedDict()
         self._lock = threading.Lock()
         self._puts = 0
         if folder is not None:
             folder.mkdir(parents=True, exist_ok=True)
 
     def __len__(self) -> int:
-        return len(self._memory)
+        return len(self._docs)
 
     def put(self, result_id: str, outcome: CageOutcome) -> None:
         with self._lock:
-            self._memory[result_id] = outcome
-            while len(self._memory) > self.capacity:
-                self._memory.popitem(last=False)
+            self._full[result_id] = outcome
+            self._docs[result_id] = outcome.document
+            while len(self._full) > self.outcomes:
+                self._full.popitem(last=False)
+            while len(self._docs) > self.capacity:
+                self._docs.popitem(last=False)
         if self.folder is not None:
             data = json.dumps(outcome.document, allow_nan=False).encode()
             replace_file(self.folder / f"{result_id}.json", data)
@@ -48,17 +54,19 @@ class ResultCache:
     def outcome(self, result_id: str) -> CageOutcome | None:
         """The full outcome when this process computed it recently."""
         with self._lock:
-            found = self._memory.get(result_id)
+            found = self._full.get(result_id)
             if found is not None:
-                self._memory.move_to_end(result_id)
+                self._full.move_to_end(result_id)
             return found
 
     def document(self, result_id: str) -> dict[str, Any] | None:
         if ID_PATTERN.fullmatch(result_id) is None:
             return None
-        found = self.outcome(result_id)
-        if found is not None:
-            return found.document
+        with self._lock:
+            found = self._docs.get(result_id)
+            if found is not None:
+                self._docs.move_to_end(result_id)
+                return found
         if self.folder is None:
             return None
         try:

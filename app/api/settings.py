@@ -36,6 +36,13 @@ class Settings(BaseSettings):
         None, description="configuration grid nx ny nt (default: the core's adaptive grid)"
     )
     recent_results: int = Field(256, ge=1, le=100_000, description="results kept for GET /v1/cages/{id}")
+    recent_outcomes: int = Field(
+        4,
+        ge=1,
+        le=1_000,
+        description="results whose g landscape (~10 MB each) stays in memory for plots and 3-D views; "
+        "older ones are recomputed from their document",
+    )
     results_dir: Path | None = Field(
         None,
         description="folder shared by the workers for recent result documents (default: a temporary "
@@ -58,6 +65,11 @@ class Settings(BaseSettings):
     label_cache: Path | None = Field(None, description="cache of exact labels (default: the user cache)")
     objects_dir: Path | None = Field(None, description="uploaded objects (default: <store>/kb)")
     viewer_url: str | None = Field(None, description="link to the live 3-D viewer, shown on the web page")
+    viewer_host: str = Field("127.0.0.1", description="bind address of the live 3-D viewer (cagenet viewer)")
+    viewer_port: int = Field(8080, ge=0, le=65535, description="port of the live 3-D viewer")
+    object_height_mm: float = Field(
+        20.0, gt=0, le=10_000, description="height of the object's extruded solid in the 3-D views"
+    )
 
     @field_validator("grid")
     @classmethod

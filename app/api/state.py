@@ -39,8 +39,10 @@ class ServiceState:
             store=store,
             objects=ObjectStore(settings.resolved_objects_dir),
             predictors=PredictorCache(store, match_threads=settings.match_threads),
-            results=ResultCache(settings.recent_results, settings.resolved_results_dir),
-            jobs=JobRegistry(),
+            results=ResultCache(
+                settings.recent_results, settings.resolved_results_dir, outcomes=settings.recent_outcomes
+            ),
+            jobs=JobRegistry(folder=settings.resolved_results_dir / "jobs"),
             metrics=Metrics(),
         )
 

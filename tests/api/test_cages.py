@@ -11,7 +11,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.api import Settings, create_app
-from app.pipeline import CageRequest, run_cage
+from app.pipeline import CageRequest, recompute_exact, run_cage
 from tests.api.conftest import GRID, RECTANGLE, MakeClient, assert_problem, png, scene
 
 
@@ -97,14 +97,28 @@ def test_unknown_results_are_404(client: TestClient, result_id: str, slug: str) 
 
 
 def test_results_are_bounded(make_client: MakeClient, tmp_path: Path) -> None:
-    client = make_client(recent_results=2, results_dir=tmp_path / "bounded")
+    client = make_client(recent_results=3, recent_outcomes=1, results_dir=tmp_path / "bounded")
     ids = [
-        client.post("/v1/cages", json={"polygon_mm": RECTANGLE, "method": "learned"}).json()["id"]
-        for _ in range(3)
+        client.post("/v1/cages", json={"polygon_mm": RECTANGLE, "method": "analytic"}).json()["id"]
+        for _ in range(4)
     ]
-    app_state = client.app.state.cagenet  # type: ignore[attr-defined]
-    assert len(app_state.results) == 2
-    assert app_state.results.outcome(ids[0]) is None and app_state.results.outcome(ids[2]) is not None
+    results = client.app.state.cagenet.results  # type: ignore[attr-defined]
+    assert len(results) == 3, "documents of the last recent_results"
+    assert [results.outcome(i) is not None for i in ids] == [False, False, False, True], (
+        "the g landscape (~10 MB) of the last recent_outcomes only"
+    )
+    # an older result is still served and plotted (recomputed from its document)
+    assert client.get(f"/v1/cages/{ids[1]}").status_code == 200
+    assert client.get(f"/v1/cages/{ids[1]}/plot.png").content.startswith(b"\x89PNG")
+
+
+def test_a_stored_document_recomputes_to_the_same_result(client: TestClient) -> None:
+    body = {"polygon_mm": RECTANGLE, "method": "analytic", "clearance_mm": 6.0, "stroke_mm": 90.0}
+    doc = client.post("/v1/cages", json=body).json()
+    assert doc["request"]["clearance_mm"] == 6.0 and doc["request"]["stroke_mm"] == 90.0
+    again = recompute_exact(doc).document
+    assert again["caging_set"]["analytic"] == doc["caging_set"]["analytic"]
+    assert again["pin_configurations"] == doc["pin_configurations"]
 
 
 def _png_header(width: int, height: int) -> bytes:
@@ -205,7 +219,8 @@ def test_unknown_model_version_is_404_and_a_bad_name_422(client: TestClient) -> 
     r = client.post(
         "/v1/cages", json={"polygon_mm": RECTANGLE, "method": "learned", "model_version": "v0042"}
     )
-    assert_problem(r, 404, "unknown-model-version")
+    detail = assert_problem(r, 404, "unknown-model-version")["detail"]
+    assert "<store>" in detail and "/tmp" not in detail, "the server's paths stay on the server"
     r = client.post(
         "/v1/cages", json={"polygon_mm": RECTANGLE, "method": "learned", "model_version": "../v1"}
     )

@@ -19,7 +19,8 @@ def test_list_and_inspect(client: TestClient) -> None:
     assert row["metadata"] is None, "the list stays small; the version's own page has the metadata"
     full = client.get("/v1/models/v0001").json()
     assert full["metadata"]["knowledge_base"]["name"] == "paper"
-    assert_problem(client.get("/v1/models/v0999"), 404, "unknown-model-version")
+    missing = assert_problem(client.get("/v1/models/v0999"), 404, "unknown-model-version")
+    assert "/tmp" not in missing["detail"] and "pytest" not in missing["detail"], "no server paths"
     assert_problem(client.get("/v1/models/latest"), 422, "invalid-input")
 
 

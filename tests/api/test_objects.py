@@ -116,6 +116,18 @@ def test_bad_meshes(client: TestClient, filename: str, data: bytes | None, statu
     assert_problem(client.get("/v1/objects/thing"), 404, "unknown-object")
 
 
+def test_a_job_is_found_by_another_worker(make_client: MakeClient) -> None:
+    first, second = make_client(sync_label_seconds=0.0), make_client()
+    r = first.post("/v1/objects", json={"name": "plate", "views": [{"polygon_mm": TRIANGLE}]})
+    assert r.status_code == 202, r.text
+    link = r.json()["job"]["links"]["self"]
+    deadline = time.monotonic() + 60
+    while (state := second.get(link)).json()["status"] not in ("succeeded", "failed"):
+        assert time.monotonic() < deadline, state.json()
+        time.sleep(0.05)
+    assert state.status_code == 200 and state.json()["status"] == "succeeded"
+
+
 def test_unknown_job(client: TestClient) -> None:
     assert_problem(client.get("/v1/jobs/" + "0" * 32), 404, "unknown-job")
 

@@ -15,7 +15,7 @@ from starlette.datastructures import UploadFile
 from app.api.problems import ProblemError, problem_responses
 from app.api.schemas import CageFormParams, CageJsonRequest, CageResult
 from app.api.state import ServiceState, service_state
-from app.pipeline import CageOutcome, CageRequest, run_cage
+from app.pipeline import CageOutcome, CageRequest, recompute_exact, run_cage
 
 router = APIRouter(prefix="/v1/cages", tags=["cages"])
 
@@ -238,16 +238,8 @@ def get_plot(result_id: str, request: Request) -> Response:
                 "No exact caging set",
                 "the plot shows the exact caging set: this result was computed with method 'learned'",
             )
-        # Another worker computed it: recompute the exact set from the document's polygon and grid.
-        grid = doc["grid"]
-        outcome = run_cage(
-            CageRequest(
-                polygon_mm=doc["object"]["polygon_mm"],
-                pin_radius_mm=doc["pin_radius_mm"],
-                grid_shape=(grid["nx"], grid["ny"], grid["nt"]),
-                tolerance_mm=grid["tolerance_mm"],
-            )
-        )
+        # Another worker (or an older request) computed it: recompute the exact set from the document.
+        outcome = recompute_exact(doc)
     assert outcome.result is not None
     png = render_caging_png(outcome.result, outcome.pins)
     return Response(png, media_type="image/png", headers={"Cache-Control": "private, max-age=3600"})

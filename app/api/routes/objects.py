@@ -40,7 +40,6 @@ OBJECT_REQUEST_BODY: dict[str, Any] = {
                         "format": "binary",
                         "description": "STL, OBJ or PLY mesh in mm",
                     },
-                    "description": {"type": "string", "maxLength": 500},
                 },
             }
         },
@@ -268,7 +267,7 @@ def delete_object(name: str, request: Request) -> Response:
 
 @router.get("/v1/jobs/{job_id}", response_model=JobModel, tags=["jobs"], responses=problem_responses(404))
 def get_job(job_id: str, request: Request) -> dict[str, Any]:
-    job = service_state(request).jobs.get(job_id)
-    if job is None:
-        raise ProblemError(404, "unknown-job", "Unknown job", f"no job {job_id[:40]!r} in this worker")
-    return job.document()
+    doc = service_state(request).jobs.document(job_id)
+    if doc is None:
+        raise ProblemError(404, "unknown-job", "Unknown job", f"no job {job_id[:40]!r}")
+    return doc
