@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import errno
 import os
+import signal
 import socket
+import sys
 from typing import Any
 
 from app.cli.common import int_at_least
@@ -22,6 +24,12 @@ def register(sub: Any) -> None:
     )
     serve.add_argument(
         "--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"]
+    )
+    serve.add_argument(
+        "--viewer",
+        action="store_true",
+        help="also run the live 3-D viewer in this process (on $CAGENET_VIEWER_HOST:$CAGENET_VIEWER_PORT, "
+        "default 127.0.0.1:8080); needs --workers 1",
     )
     serve.set_defaults(run=run)
 
@@ -62,14 +70,41 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError(f"no model store at {settings.store}: pass --store or set CAGENET_STORE")
     if settings.port != 0:
         _check_port_free(settings.host, settings.port)
-    uvicorn.run(
-        "app.api:create_app",
-        factory=True,
-        host=settings.host,
-        port=settings.port,
-        workers=settings.workers,
-        log_level=args.log_level,
-        proxy_headers=False,
-        timeout_keep_alive=5,
-    )
+    viewer = _start_viewer(settings) if getattr(args, "viewer", False) else None
+    if viewer is not None:
+        # uvicorn re-raises the signal that stopped it once it is done, under the handlers it found:
+        # with these the process lives on to stop the viewer (and exits 0) instead of dying at once
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: None)
+    try:
+        uvicorn.run(
+            "app.api:create_app",
+            factory=True,
+            host=settings.host,
+            port=settings.port,
+            workers=settings.workers,
+            log_level=args.log_level,
+            proxy_headers=False,
+            timeout_keep_alive=5,
+        )
+    finally:
+        if viewer is not None:
+            viewer.stop()
     return 0
+
+
+def _start_viewer(settings: Any) -> Any:
+    """The live viewer in a thread of this process, following the results the service writes to its
+    shared results folder; the web page links to it (CAGENET_VIEWER_URL, unless set)."""
+    from app.cli.viewer import make_viewer
+
+    if settings.workers != 1:
+        raise InvalidInputError(
+            "--viewer runs the viewer inside the serving process: use --workers 1, or run "
+            "`cagenet viewer` beside a multi-worker service (it follows the same results folder)"
+        )
+    viewer = make_viewer(settings, settings.viewer_host, settings.viewer_port)
+    viewer.start()  # a busy viewer port is a one-line error (exit 2) before the service starts
+    os.environ.setdefault("CAGENET_VIEWER_URL", viewer.url)
+    print(f"cagenet viewer on {viewer.url}", file=sys.stderr, flush=True)
+    return viewer
