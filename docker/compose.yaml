@@ -1,5 +1,6 @@
 # cagenet behind one port: N API replicas (each with its uvicorn workers) share one model_store volume,
-# nginx spreads requests over them. Run: docker compose -f docker/compose.yaml up --scale api=3
+# nginx spreads requests over them, and the live 3-D viewer follows their results.
+# Run: docker compose -f docker/compose.yaml up --scale api=3
 name: cagenet
 
 services:
@@ -32,6 +33,22 @@ services:
       - "127.0.0.1:8000:8000"
     volumes:
       - ./nginx.conf:/etc/nginx/nginx.conf:ro
+    restart: unless-stopped
+
+  viewer:
+    image: cagenet:latest
+    depends_on:
+      - api
+    # the live 3-D view follows the results the API replicas write to the shared folder
+    command: ["viewer", "--host", "0.0.0.0", "--port", "8080"]
+    environment:
+      CAGENET_STORE: /srv/cagenet/model_store
+      CAGENET_RESULTS_DIR: /srv/cagenet/results
+    volumes:
+      - models:/srv/cagenet/model_store:ro
+      - results:/srv/cagenet/results:ro
+    ports:
+      - "127.0.0.1:8080:8080"
     restart: unless-stopped
 
 volumes:

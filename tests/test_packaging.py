@@ -109,6 +109,13 @@ def test_compose_file_is_consistent() -> None:
     assert (ROOT / "docker" / conf).is_file()
     assert "proxy_pass $api" in (ROOT / "docker" / conf).read_text()
     assert "ports" not in api, "the replicas are reached through the proxy's one port"
+    viewer = compose["services"]["viewer"]
+    assert viewer["command"][0] == "viewer" and "--port" in viewer["command"]
+    assert viewer["environment"]["CAGENET_RESULTS_DIR"] == api["environment"]["CAGENET_RESULTS_DIR"]
+    # the command the viewer container runs exists with these flags
+    from app.cli import build_parser
+
+    build_parser().parse_args(viewer["command"])
 
 
 @pytest.mark.parametrize("line", [ln for ln in DOCKERFILE.splitlines() if ln.startswith("FROM ")])
