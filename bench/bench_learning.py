@@ -2,10 +2,15 @@
 
 1. ``fit`` on the paper's size, 4 objects x 4 views (the paper: 4.8 ms in MATLAB; the issue's bar
    5 ms), and on 1,000 objects x 8 views (bar 10 s), for the quadratic design of Eq. 3 and the linear
-   one: median wall time over repeats after one warm-up fit, rounds run, whether the stopping rule
-   was met, ms per round and the L-step form chosen.
-   Rows with a fixed number of rounds also give ||W - W_default|| / ||W_default||, W = L S, against
-   the same data fitted with the default stopping rule: how far from it that budget stops.
+   one: median wall time over repeats after one warm-up fit (of one round on 1,000 objects), rounds
+   run, whether the stopping rule was met, ms per round and the L-step form chosen. Next to it the
+   fit as it was before issue 5's speed work (bench/mtkr_reference.py: the same Algorithm 2 in
+   vectorised numpy), timed in the same process on the same data, alternating with the current one
+   so that both see the same load: its median, the speed-up (old median / new median) and
+   ||W - W_old|| / ||W_old||, W = L S, how far apart the two fits are (rounding only: the same rounds
+   of the same exact steps).
+   Rows with a fixed number of rounds also give ||W - W_default|| / ||W_default|| against the same data
+   fitted with the default stopping rule: how far from it that budget stops.
 2. Zero-shot prediction without the shape context (bar 2 ms): ``predict_zero_shot`` for one new
    view from task weights (Eq. 9, 12), median over many calls.
 
@@ -13,10 +18,11 @@ The data are synthetic and realistic in size: m_x = 24 radial extents rho(phi_j)
 silhouettes (a few random harmonics per object, perturbed per view), m_y = 2 + 16 label values drawn
 from a planted low-rank quadratic model around each object's mean feature, plus noise 0.01.
 
-Run from the repository root: ``python bench/bench_learning.py [--repeats N] [--quick]``. The numbers
-are wall-clock on whatever else the machine is doing; the script asserts nothing. OpenBLAS's own
-threads spin against other work on a loaded machine (a 100 ms fit can take 3 s): ``--blas-threads``
-re-runs the script with OPENBLAS_NUM_THREADS set (default 1).
+Run from the repository root: ``python bench/bench_learning.py [--repeats N] [--repeats-large N]
+[--quick] [--no-reference]``. The numbers are wall-clock on whatever else the machine is doing (the
+load average is printed); the script asserts nothing. OpenBLAS's own threads spin against other work on
+a loaded machine (a 100 ms fit can take 3 s): ``--blas-threads`` re-runs the script with
+OPENBLAS_NUM_THREADS set (default 1).
 """
 
 from __future__ import annotations
@@ -33,9 +39,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+BENCH = Path(__file__).resolve().parent
+if str(BENCH) not in sys.path:
+    sys.path.insert(0, str(BENCH))
 
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
+from mtkr_reference import reference_fit  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
 from app.core.learning.mtkr import (  # noqa: E402
@@ -90,6 +100,9 @@ class FitRow:
     rounds: int
     converged: bool
     l_step: str
+    old_median_ms: float | None = None  # the reference fit (bench/mtkr_reference.py), same process
+    old_rounds: int | None = None
+    old_gap: float | None = None  # ||W - W_old|| / ||W_old||
 
 
 def radial_extents(harmonics: FloatArray, phases: FloatArray) -> FloatArray:
@@ -128,20 +141,31 @@ def knowledge_base(
     return tasks
 
 
-def time_fit(case: FitCase, repeats: int, seed: int) -> tuple[FitRow, MTKRModel]:
+def time_fit(case: FitCase, repeats: int, seed: int, reference: bool) -> tuple[FitRow, MTKRModel]:
     tasks = knowledge_base(np.random.default_rng(seed), case.n_tasks, case.n_views)
     hp = MTKRHyperparameters(latent_k=case.latent_k, design=case.design)
     if case.max_iter is not None:
         hp = replace(hp, max_iter=case.max_iter, tol=0.0)
-    if not case.large:
-        fit_with_report(tasks, hp)  # warm-up: page faults, BLAS buffers (noise next to a large fit)
-    times = []
-    model, report = None, None
-    for _ in range(repeats):
+    # warm-up: page faults, BLAS buffers, loading the compiled kernels; one round only when large
+    warm = replace(hp, max_iter=1) if case.large else hp
+    fit_with_report(tasks, warm)
+    if reference:
+        reference_fit(tasks, warm)
+    times, old_times = [], []
+    model, report, old = None, None, None
+    for _ in range(repeats):  # alternating, so that both fits see the same load
         t0 = time.perf_counter()
         model, report = fit_with_report(tasks, hp)
         times.append(1e3 * (time.perf_counter() - t0))
+        if reference:
+            t0 = time.perf_counter()
+            old = reference_fit(tasks, hp)
+            old_times.append(1e3 * (time.perf_counter() - t0))
     assert model is not None and report is not None
+    gap = None
+    if old is not None:
+        W_old = old.L @ old.S
+        gap = float(np.linalg.norm(np.asarray(model.L) @ np.asarray(model.S) - W_old) / np.linalg.norm(W_old))
     row = FitRow(
         case=case,
         repeats=repeats,
@@ -150,6 +174,9 @@ def time_fit(case: FitCase, repeats: int, seed: int) -> tuple[FitRow, MTKRModel]
         rounds=model.n_iter,
         converged=model.converged,
         l_step=report.l_step_method,
+        old_median_ms=statistics.median(old_times) if old_times else None,
+        old_rounds=old.n_iter if old is not None else None,
+        old_gap=gap,
     )
     return row, model
 
@@ -166,6 +193,10 @@ def time_zero_shot(model: MTKRModel, calls: int, seed: int) -> tuple[float, floa
         model.predict_zero_shot(weights, x)
         times.append(1e3 * (time.perf_counter() - t0))
     return statistics.median(times), min(times)
+
+
+def _duration(ms: float, large: bool) -> str:
+    return f"{ms / 1e3:.2f} s" if large else f"{ms:.2f} ms"
 
 
 def machine_line() -> str:
@@ -200,6 +231,9 @@ def main(argv: list[str] | None = None) -> None:
         "--quick", action="store_true", help="fewer repeats; no quadratic fit on 1,000 objects"
     )
     parser.add_argument(
+        "--no-reference", action="store_true", help="skip the pre-issue-5 fit (no speed-up columns)"
+    )
+    parser.add_argument(
         "--blas-threads", type=int, default=1, help="OPENBLAS_NUM_THREADS to run under (0: as is)"
     )
     parser.add_argument("--seed", type=int, default=0)
@@ -231,7 +265,9 @@ def main(argv: list[str] | None = None) -> None:
     for case in CASES:
         if args.quick and case.large and case.design == "quadratic":
             continue
-        row, model = time_fit(case, repeats_large if case.large else repeats, args.seed)
+        row, model = time_fit(
+            case, repeats_large if case.large else repeats, args.seed, not args.no_reference
+        )
         fits.append(row)
         zero_shot.append((case, *time_zero_shot(model, args.calls, args.seed)))
         W = np.asarray(model.L) @ np.asarray(model.S)
@@ -242,11 +278,14 @@ def main(argv: list[str] | None = None) -> None:
             drift[case] = float(np.linalg.norm(W - reference[key]) / np.linalg.norm(reference[key]))
         del model, W
 
-    print("## Fit (Algorithm 2): median wall time\n")
+    print("## Fit (Algorithm 2): median wall time, against the pre-issue-5 fit in the same process\n")
     rows = []
     for r in fits:
         bar = BAR_LARGE_S * 1e3 if r.case.large else BAR_SMALL_MS
         per_round = r.median_ms / r.rounds if r.rounds else float("nan")
+        rounds = f"{r.rounds}{'' if r.converged or r.case.max_iter is not None else ' (cap)'}"
+        if r.old_rounds is not None and r.old_rounds != r.rounds:
+            rounds += f" (old {r.old_rounds})"
         rows.append(
             [
                 r.case.label,
@@ -254,11 +293,14 @@ def main(argv: list[str] | None = None) -> None:
                 str(r.case.latent_k),
                 "default" if r.case.max_iter is None else f"{r.case.max_iter} rounds",
                 str(r.repeats),
-                f"{r.median_ms / 1e3:.2f} s" if r.case.large else f"{r.median_ms:.2f} ms",
-                f"{r.min_ms / 1e3:.2f} s" if r.case.large else f"{r.min_ms:.2f} ms",
-                f"{r.rounds}{'' if r.converged or r.case.max_iter is not None else ' (cap)'}",
+                _duration(r.median_ms, r.case.large),
+                _duration(r.min_ms, r.case.large),
+                rounds,
                 f"{per_round:.2f}",
                 r.l_step,
+                _duration(r.old_median_ms, r.case.large) if r.old_median_ms is not None else "",
+                f"{r.old_median_ms / r.median_ms:.1f}x" if r.old_median_ms is not None else "",
+                f"{r.old_gap:.0e}" if r.old_gap is not None else "",
                 f"{drift[r.case]:.1e}" if r.case in drift else "",
                 f"{'yes' if r.median_ms <= bar else 'no'} ({bar / 1e3:g} s)"
                 if r.case.large
@@ -277,6 +319,9 @@ def main(argv: list[str] | None = None) -> None:
             "rounds",
             "ms / round",
             "L step",
+            "old median",
+            "speed-up",
+            "W vs old",
             "W vs default",
             "within bar",
         ],

@@ -38,8 +38,7 @@ deviations from the centre, so for the same effect they need larger coefficients
 them hardest: the fit stays near the linear model unless the data ask for curvature. "linear"
 (p = 1 + m) and "constant" (p = 1: each task predicts one label, and zero-shot prediction is a weighted
 mean in code space) are the cheaper, lower-variance members of the same family. The primal L step
-grows as p^2 T K^2 + (p K)^3: at m_x = 24, K = 8 a round on 1,000 objects took 0.43-0.49 s quadratic
-and 13 ms linear (bench/bench_learning.py, one core).
+grows as p^2 T K^2 + (p K)^3 (see Cost below).
 
 Algorithm 2
 -----------
@@ -54,8 +53,8 @@ Algorithm 2
 
    * S step: one lasso per task, min_s s^T H_k s - 2 b_k^T s + mu ||s||_1, H_k = sum_i a_i B_i^T B_i,
      b_k = sum_i a_i B_i^T y_i, B_i = (phi_i^T L_o)_o (m_y, K). Cyclic coordinate descent (exact
-     coordinate minimisation by soft thresholding, vectorised across tasks), warm-started; after
-     every sweep, and once before the first, the optimality conditions on the current support and
+     coordinate minimisation by soft thresholding, on this K x K form, task by task), warm-started;
+     after every sweep, and once before the first, the optimality conditions on the current support and
      signs are solved exactly and kept where they check out (KKT), since coordinate descent alone
      converges only linearly when a task's basis columns are correlated. Each task stops when its
      KKT conditions hold or when a sweep moves none of its codes by more than ``lasso_tol`` times its
@@ -67,12 +66,13 @@ Algorithm 2
          M vec(L_o) = sum_k s_k (x) Phi_k^T A_k Y_k[:, o],   M = sum_k (s_k s_k^T) (x) G_k + lam I,
          G_k = Phi_k^T A_k Phi_k  (p, p),
 
-     (vec column-major, (x) the Kronecker product): M (p K, p K) is formed and factored once and
-     solved for all m_y right-hand sides; the full system for vec(L), m_y^2 (p K)^2 entries, is never
-     formed. When the views are fewer than p K (small knowledge bases, quadratic design) the same L
-     comes from the N x N dual (push-through identity): Z^T Z = (S_v S_v^T) o (Phi_w Phi_w^T)
-     (o the Hadamard product, by the mixed-product rule of (x)), L_o = Phi_w^T diag(gamma_o) S_v. The
-     cheaper form is chosen by a flop count; both give the same L.
+     (vec column-major, (x) the Kronecker product): M (p K, p K) is formed from the G_k (computed once
+     per fit: they do not change across rounds) and factored once and solved for all m_y right-hand
+     sides; the full system for vec(L), m_y^2 (p K)^2 entries, is never formed. When the views are
+     fewer than p K (small knowledge bases, quadratic design) the same L comes from the N x N dual
+     (push-through identity): Z^T Z = (S_v S_v^T) o (Phi_w Phi_w^T) (o the Hadamard product, by the
+     mixed-product rule of (x)), L_o = Phi_w^T diag(gamma_o) S_v. The cheaper form is chosen by a
+     flop count; both give the same L.
    * Balance (not in the paper): the exact minimiser of F over the scale of each latent column
      (L_j -> c_j L_j, s_j -> s_j / c_j leaves W unchanged), in closed form. Alternation drifts along
      this direction only slowly.
@@ -95,6 +95,30 @@ x 4 views), and the stopping rule (``tol``, ``max_iter``, both stored with the m
 estimator. With latent_k = T every task can have a column of its own and nothing forces sharing;
 sharing needs latent_k < T.
 
+Cost
+----
+The rounds run in one of two ways, by the L-step form:
+
+* dual (views fewer than p K: the paper-sized knowledge bases). A round costs some 30,000
+  multiply-adds at 16 views, less than numpy's per-call overhead on the ~30 array operations it takes,
+  so all rounds run in one compiled kernel (``_dual_rounds``), with L kept as its coordinates in an
+  orthonormal basis of the span of the weighted design rows (r = min(p, N) of them instead of p);
+  the lasso, the N x N solve, the balance, the objective and the change of W are r-sized products,
+  and L itself is formed once, after the last round. The 16-view fit (375 rounds at K = 2) went from
+  105 ms to about 4 ms (median, bench/bench_learning.py, which also times the numpy rounds it replaced
+  in the same process).
+* primal (many views). A Python loop of large BLAS calls; the lasso is the same compiled kernel.
+  Forming M (K (K + 1) p (p + 1) T / 2 multiply-adds) and its Cholesky factorisation ((p K)^3 / 6) are
+  all but a few per cent of a round at p K in the thousands, and both already run near the BLAS peak:
+  at m_x = 24, K = 8, T = 1,000 (p K = 2,600) they take about 0.1 s and 0.13-0.16 s on one core, so
+  a round of the quadratic design costs at least ~0.25 s and its 54 rounds to tol = 1e-4 at least
+  ~14 s. Going below that takes fewer flops than an exact L step needs, or more cores: conjugate
+  gradients preconditioned with an earlier round's factor needed 4-7 iterations (each two passes over
+  the 8,000 design rows and two triangular solves) and a new factor every few rounds to reach the
+  factorisation's accuracy, which came to no less time; stopped far short of it, the L step would no
+  longer be the exact block minimiser. The linear design (p K = 200) is bound by
+  the products with the 8,000 design rows instead: about 7 ms a round, 1.9 s for its 255 rounds.
+
 Nothing is random: the fit is a deterministic function of its inputs (no seed).
 """
 
@@ -104,9 +128,10 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
-from functools import cached_property
-from typing import Any, Literal
+from functools import cache, cached_property
+from typing import Any, Literal, cast
 
+import numba
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
@@ -144,6 +169,8 @@ _CHUNK_ELEMENTS = 2**24
 # below this many unknowns a dense LU solve beats the Cholesky call's fixed overhead (scipy's wrappers
 # cost tens of microseconds, the whole 16-view L step not much more)
 _SMALL_SYSTEM = 256
+# rows per block of the compiled triangular solves: the updates between blocks are BLAS products
+_SUBSTITUTION_BLOCK = 64
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -388,9 +415,18 @@ def _design(U: FloatArray, design: Design) -> FloatArray:
     if design != "constant":
         out[:, 1 : 1 + m] = U
     if design == "quadratic":
-        rows, cols = np.triu_indices(m)
+        rows, cols = _triu_indices(m)
         out[:, 1 + m :] = U[:, rows] * U[:, cols]
     return out
+
+
+@cache
+def _triu_indices(m: int) -> tuple[IntArray, IntArray]:
+    """np.triu_indices(m), kept: building them costs more than a small design matrix."""
+    rows, cols = (i.astype(np.int64) for i in np.triu_indices(m))
+    rows.setflags(write=False)
+    cols.setflags(write=False)
+    return rows, cols
 
 
 def kernel_weights(X: ArrayLike, centre: ArrayLike, bandwidth: float) -> FloatArray:
@@ -485,29 +521,27 @@ class _Problem:
         return Phi @ Phi.T
 
     @cached_property
-    def triu(self) -> tuple[IntArray, IntArray]:
-        """Row and column indices of the upper triangle of a (p, p) matrix."""
-        rows, cols = np.triu_indices(self.p)
-        return rows.astype(np.int64), cols.astype(np.int64)
+    def view_basis(self) -> tuple[FloatArray, FloatArray]:
+        """Q (p, r) with orthonormal columns and Rt (N, r), r = min(p, N), with Phi_v = Rt Q^T.
 
-    def packed_grams(self, lo: int, hi: int) -> FloatArray:
-        """(hi - lo, p (p + 1) / 2): upper triangles of G_k = Phi_k^T A_k Phi_k for tasks lo .. hi - 1."""
-        rows, cols = self.triu
-        flat = rows * self.p + cols
-        packed = np.empty((hi - lo, len(flat)))
-        step = max(1, _CHUNK_ELEMENTS // (self.p * self.p))  # full (p, p) products, one chunk at a time
-        for start in range(lo, hi, step):
-            Phi = self.Phi_w[start : min(start + step, hi)]
-            full = np.matmul(Phi.transpose(0, 2, 1), Phi).reshape(len(Phi), -1)
-            np.take(full, flat, axis=1, out=packed[start - lo : start - lo + len(Phi)])
-        return packed
+        Phi_v (N, p) are the weighted views' design rows (``views``); Phi_v^T = Q R is its thin QR, so
+        Rt = R^T holds the rows' coordinates in an orthonormal basis of their span (``_dual_rounds``).
+        """
+        flat, _ = self.views
+        Q, R = np.linalg.qr(self.phi_flat[flat].T)
+        return np.ascontiguousarray(Q), np.ascontiguousarray(R.T)
 
     @cached_property
     def gram_tasks(self) -> FloatArray | None:
-        """Packed G_k of every task when they fit the cache budget, else None (recomputed per L step)."""
-        if self.n_tasks * len(self.triu[0]) > _CACHE_ELEMENTS:
+        """(T, p (p + 1) / 2): the upper triangles, row by row, of every task's G_k = Phi_k^T A_k Phi_k.
+
+        They do not change across rounds, so they are computed once, when they fit the cache budget
+        (else None, and every primal L step recomputes them in chunks).
+        """
+        if self.n_tasks * (self.p * (self.p + 1) // 2) > _CACHE_ELEMENTS:
             return None
-        return self.packed_grams(0, self.n_tasks)
+        grams: FloatArray = _packed_grams_kernel(self.Phi_w, 0, self.n_tasks)
+        return grams
 
 
 def _prepare(
@@ -529,19 +563,38 @@ def _prepare(
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise InvalidInputError(f"task names must be unique, repeated: {dup}")
-    if centres is None:
-        centres = np.stack([t.centre for t in tasks])
-    bandwidth = _resolve_bandwidth(tasks, hp)
-    p = n_design_terms(m_x, hp.design)
+    # padded (T, n_max, .) copies, so that the rest is a few whole-array operations rather than a
+    # dozen small ones per task (which cost more than the 16-view fit's rounds); weight 0 pads
     T, n_max = len(tasks), max(t.n_views for t in tasks)
-    Phi_w = np.zeros((T, n_max, p))
-    Y_w = np.zeros((T, n_max, m_y))
+    X = np.zeros((T, n_max, m_x))
+    Y = np.zeros((T, n_max, m_y))
+    w = np.zeros((T, n_max))
     for k, t in enumerate(tasks):
-        U = t.X - centres[k]
-        sqrt_a = np.sqrt(t.weights * _kernel(np.sum(U * U, axis=1), bandwidth))
-        Phi_w[k, : t.n_views] = sqrt_a[:, None] * _design(U, hp.design)
-        Y_w[k, : t.n_views] = sqrt_a[:, None] * t.Y
+        X[k, : t.n_views] = t.X
+        Y[k, : t.n_views] = t.Y
+        w[k, : t.n_views] = 1.0 if t.sample_weight is None else t.sample_weight
+    own = np.stack([t.centre for t in tasks])
+    if centres is None:
+        centres = own
+    if hp.bandwidth is not None:
+        bandwidth = float(hp.bandwidth)
+    else:  # ``_resolve_bandwidth`` on the padded arrays: every view's distance to its task's own centre
+        dist = np.linalg.norm(X - own[:, None, :], axis=2)[_real_views(tasks, n_max)]
+        dist = dist[dist > 0]
+        bandwidth = float(hp.bandwidth_factor * np.median(dist)) if dist.size else 1.0
+    p = n_design_terms(m_x, hp.design)
+    U = X - centres[:, None, :]
+    sqrt_a = np.sqrt(w * _kernel(np.sum(U * U, axis=2), bandwidth))
+    Phi_w = sqrt_a[:, :, None] * _design(U.reshape(T * n_max, m_x), hp.design).reshape(T, n_max, p)
+    Y_w = sqrt_a[:, :, None] * Y
     return _Problem(hp.design, m_x, m_y, p, bandwidth, names, centres, Phi_w, Y_w)
+
+
+def _real_views(tasks: Sequence[TaskData], n_max: int) -> NDArray[np.bool_]:
+    """(T, n_max): True for the rows of the padded arrays that hold a view (padding is False)."""
+    n_views = np.array([t.n_views for t in tasks])
+    mask: NDArray[np.bool_] = np.arange(n_max)[None, :] < n_views[:, None]
+    return mask
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -583,19 +636,20 @@ def _svd_init(theta: FloatArray, latent_k: int) -> tuple[FloatArray, FloatArray]
     sigma = np.sqrt(np.maximum(values, 0.0))
     keep = sigma > 1e-12 * max(float(sigma[0]), np.finfo(float).tiny)
     inv = np.divide(1.0, sigma, out=np.zeros_like(sigma), where=keep)
+    root = np.sqrt(np.where(keep, sigma, 0.0))
+    # the (K,)-sized scale factors are applied before the one (d, T) x (T, K) product, not after it
+    vectors = np.ascontiguousarray(vectors)
     if wide:
-        V = vectors
-        U = (theta @ V) * inv
+        L0 = theta @ (vectors * (inv * root))  # U Sigma^(1/2), U = Theta V Sigma^-1
+        codes0 = vectors * root
     else:
-        U = vectors
-        V = (theta.T @ U) * inv
-    sigma = np.where(keep, sigma, 0.0)
+        L0 = vectors * root
+        codes0 = theta.T @ (vectors * (inv * root))  # V Sigma^(1/2), V = Theta^T U Sigma^-1
     # singular vectors have arbitrary signs: fix each by its largest entry, so the start does not
-    # depend on the LAPACK build
-    sign = np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(latent_k)])
+    # depend on the LAPACK build (a positive column scale leaves the largest entry where it was)
+    sign = np.sign(L0[np.argmax(np.abs(L0), axis=0), np.arange(latent_k)])
     sign[sign == 0] = 1.0
-    root = np.sqrt(sigma)
-    return np.ascontiguousarray(U * (root * sign)), np.ascontiguousarray(V * (root * sign))
+    return np.ascontiguousarray(L0 * sign), np.ascontiguousarray(codes0 * sign)
 
 
 def _code_design(prob: _Problem, L: FloatArray) -> FloatArray:
@@ -629,76 +683,6 @@ class _LassoResult:
     converged: bool
 
 
-def _lasso_value(H: FloatArray, b: FloatArray, s: FloatArray, mu: float) -> FloatArray:
-    """(n,) s^T H s - 2 b^T s + mu ||s||_1 per task: the task's loss up to its constant ||y||^2."""
-    Hs = np.matmul(H, s[:, :, None])[:, :, 0]
-    value: FloatArray = np.einsum("tk,tk->t", s, Hs - 2.0 * b) + mu * np.abs(s).sum(axis=1)
-    return value
-
-
-def _cd_sweep(H: FloatArray, b: FloatArray, s: FloatArray, mu: float) -> tuple[FloatArray, FloatArray]:
-    """One cyclic coordinate-descent sweep over every task at once; new codes and each task's largest move.
-
-    Coordinate j's exact minimiser is soft(b_j - sum_{l != j} H_jl s_l, mu / 2) / H_jj (0 where
-    H_jj = 0: a basis column that predicts nothing for the task gets no weight).
-    """
-    K = s.shape[1]
-    # (K, K, n) and (K, n) layouts: coordinate j of every task is one contiguous row
-    Hk = np.ascontiguousarray(H.transpose(1, 2, 0))
-    sk = np.array(s.T, order="C")
-    bk = b.T
-    diag = np.ascontiguousarray(np.diagonal(H, axis1=1, axis2=2).T)
-    inv = np.divide(1.0, diag, out=np.zeros_like(diag), where=diag > 0)
-    g = np.einsum("jkn,kn->jn", Hk, sk)  # H s, recomputed each sweep so rounding does not accumulate
-    change = np.zeros(s.shape[0])
-    for j in range(K):
-        old = sk[j].copy()
-        r = bk[j] - g[j] + diag[j] * old
-        new = np.sign(r) * np.maximum(np.abs(r) - 0.5 * mu, 0.0) * inv[j]
-        step = new - old
-        g += Hk[j] * step  # H is symmetric: column j is row j
-        sk[j] = new
-        np.maximum(change, np.abs(step), out=change)
-    return np.ascontiguousarray(sk.T), change
-
-
-def _support_solve(
-    H: FloatArray, b: FloatArray, s: FloatArray, mu: float
-) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """The exact lasso minimiser for tasks whose support and signs are already those of ``s``.
-
-    On the support A with signs sigma the optimality conditions are linear, H_AA s_A = b_A - mu / 2
-    sigma_A; the solution is the minimiser iff its signs are sigma and |b_j - (H s)_j| <= mu / 2 off
-    A (KKT). Returns the candidate codes and which tasks accept them (KKT holds and the lasso value
-    did not rise). Coordinate descent converges only linearly when the basis columns are correlated
-    for a task (hundreds of sweeps); once it has found the support this one solve finishes the job.
-    """
-    n, K = s.shape
-    accept = np.zeros(n, dtype=bool)
-    sigma = np.sign(s)
-    diag_pos = np.diagonal(H, axis1=1, axis2=2) > 0
-    act = diag_pos if mu == 0 else sigma != 0
-    both = act[:, :, None] & act[:, None, :]
-    Hm = np.where(both, H, 0.0)
-    Hm[:, np.arange(K), np.arange(K)] += ~act  # identity on the inactive coordinates
-    rhs = np.where(act, b - 0.5 * mu * sigma, 0.0)
-    try:
-        x = np.linalg.solve(Hm, rhs[:, :, None])[:, :, 0]
-    except np.linalg.LinAlgError:  # a singular support (duplicate basis columns): stay with descent
-        return s, accept
-    finite = np.isfinite(x).all(axis=1)
-    x[~finite] = 0.0
-    signs_ok = np.ones(n, dtype=bool) if mu == 0 else np.all(~act | (np.sign(x) == sigma), axis=1)
-    slack = np.abs(b - np.matmul(H, x[:, :, None])[:, :, 0])
-    bound = 0.5 * mu * (1.0 + 1e-9) + 1e-12 * (np.abs(b).max(axis=1, keepdims=True) + mu)
-    kkt_ok = np.all(act | (slack <= bound), axis=1)
-    accept = finite & signs_ok & kkt_ok
-    accept[accept] &= _lasso_value(H[accept], b[accept], x[accept], mu) <= _lasso_value(
-        H[accept], b[accept], s[accept], mu
-    )
-    return np.where(accept[:, None], x, s), accept
-
-
 def _lasso(
     H: FloatArray, b: FloatArray, codes0: FloatArray, mu: float, max_sweeps: int, tol: float
 ) -> _LassoResult:
@@ -715,29 +699,39 @@ def _lasso(
         codes by more than tol x its largest |code|, or when the support solve verifies its KKT
         conditions.
 
-    Every step lowers (never raises) each task's lasso value: exact coordinate minimisation, and
-    support solves that are accepted only if they do not raise it.
+    Returns the codes, the sweeps of the slowest task and whether every task finished. The work is
+    ``_lasso_kernel``'s: every step lowers (never raises) each task's lasso value.
     """
-    s, done = _support_solve(H, b, codes0, mu)
-    sweeps = 0
-    while sweeps < max_sweeps and not done.all():
-        sweeps += 1
-        todo = np.flatnonzero(~done)
-        Ht, bt = H[todo], b[todo]
-        st, change = _cd_sweep(Ht, bt, s[todo], mu)
-        still = change > tol * np.abs(st).max(axis=1)
-        st, solved = _support_solve(Ht, bt, st, mu)
-        s[todo] = st
-        done[todo] = solved | ~still
-    return _LassoResult(s, sweeps, bool(done.all()))
+    codes, sweeps, converged = _lasso_kernel(
+        np.ascontiguousarray(H, dtype=np.float64),
+        np.ascontiguousarray(b, dtype=np.float64),
+        np.ascontiguousarray(codes0, dtype=np.float64),
+        float(mu),
+        int(max_sweeps),
+        float(tol),
+    )
+    return _LassoResult(codes, int(sweeps), bool(converged))
 
 
 def _s_step(prob: _Problem, Bw: FloatArray, codes: FloatArray, hp: MTKRHyperparameters) -> _LassoResult:
-    """Algorithm 2's S step: the lasso of every task given L (through Bw = _code_design(prob, L))."""
+    """Algorithm 2's S step: the lasso of every task given L (through Bw = _code_design(prob, L)).
+
+    Only the K x K Gram form H_k = Bw_k^T Bw_k, b_k = Bw_k^T y_k reaches the lasso, so its sweeps cost
+    K^2 per task whatever the number of views and outputs.
+    """
     Bt = Bw.transpose(0, 2, 1)
     H = np.matmul(Bt, Bw)
     b = np.matmul(Bt, prob.y_flat[:, :, None])[:, :, 0]
     return _lasso(H, b, codes, hp.mu, hp.lasso_max_iter, hp.lasso_tol)
+
+
+def _balance_scale(l2: FloatArray, l1: FloatArray, mu: float, lam: float) -> FloatArray:
+    """c_j of ``_rebalance`` from ||L_j||^2 and ||s_j||_1."""
+    scale = np.ones(len(l2))
+    if mu > 0:
+        ok = (l2 > 0) & (l1 > 0)
+        scale[ok] = np.cbrt(mu * l1[ok] / (2.0 * lam * l2[ok]))
+    return scale
 
 
 def _rebalance(L: FloatArray, codes: FloatArray, mu: float, lam: float) -> tuple[FloatArray, FloatArray]:
@@ -748,12 +742,7 @@ def _rebalance(L: FloatArray, codes: FloatArray, mu: float, lam: float) -> tuple
     descent moves along this direction only slowly; with mu = 0 there is no minimum (c -> 0) and
     nothing is done.
     """
-    scale = np.ones(L.shape[1])
-    if mu > 0:
-        l2 = np.einsum("ij,ij->j", L, L)
-        l1 = np.abs(codes).sum(axis=0)
-        ok = (l2 > 0) & (l1 > 0)
-        scale[ok] = np.cbrt(mu * l1[ok] / (2.0 * lam * l2[ok]))
+    scale = _balance_scale(np.einsum("ij,ij->j", L, L), np.abs(codes).sum(axis=0), mu, lam)
     return L * scale, codes / scale
 
 
@@ -781,7 +770,11 @@ def _l_step(
 
 
 def _spd_solve(A: FloatArray, rhs: FloatArray) -> FloatArray:
-    """A^-1 rhs for symmetric positive definite A (lam > 0 makes every L-step matrix so); A is overwritten."""
+    """A^-1 rhs for symmetric positive definite A (lam > 0 makes every L-step matrix so); A is overwritten.
+
+    Give A and rhs in Fortran order: LAPACK then factors and solves in place instead of on copies
+    (54 MB of A at K p = 2600).
+    """
     if A.shape[0] <= _SMALL_SYSTEM:
         return np.asarray(np.linalg.solve(A, rhs), dtype=np.float64)
     x: FloatArray = scipy.linalg.cho_solve(
@@ -793,42 +786,55 @@ def _spd_solve(A: FloatArray, rhs: FloatArray) -> FloatArray:
     return x
 
 
-def _l_step_primal(prob: _Problem, codes: FloatArray, lam: float) -> FloatArray:
+@dataclass
+class _PrimalBuffers:
+    """The primal L step's two large arrays, allocated once per fit and overwritten every round.
+
+    M alone is (K p)^2 values, 54 MB at K = 8, p = 325: a fresh array each round costs its page faults
+    again, and a C-ordered one a copy inside LAPACK.
+    """
+
+    M: FloatArray  # (K p, K p), Fortran order
+    blocks: FloatArray  # (K (K + 1) / 2, p (p + 1) / 2)
+
+    @classmethod
+    def allocate(cls, p: int, K: int) -> _PrimalBuffers:
+        return cls(np.empty((K * p, K * p), order="F"), np.empty((K * (K + 1) // 2, p * (p + 1) // 2)))
+
+
+def _l_step_primal(
+    prob: _Problem, codes: FloatArray, lam: float, buffers: _PrimalBuffers | None = None
+) -> FloatArray:
     """M vec(L_o) = R_o with M = sum_k (s_k s_k^T) (x) G_k + lam I (p K, p K), one factorisation for all o.
 
     Block (a, b) of M is sum_k s_ka s_kb G_k (p, p): symmetric, and equal to block (b, a). So only
     the K (K + 1) / 2 blocks a <= b are accumulated, each as its upper triangle, by one
     (pairs, T) x (T, p (p + 1) / 2) product of the codes' pairwise products with the packed Gram
-    matrices: K (K + 1) p (p + 1) T / 2 flops, a quarter of the plain K^2 p^2 T, and 2 n_k / (K + 1)
-    times fewer than building M from the views' Kronecker columns s_k (x) phi_i.
+    matrices (computed once per fit, ``_Problem.gram_tasks``): K (K + 1) p (p + 1) T / 2 flops, a
+    quarter of the plain K^2 p^2 T, and 2 n_k / (K + 1) times fewer than building M from the views'
+    Kronecker columns s_k (x) phi_i. That product and the Cholesky factorisation of M are all but a few
+    per cent of the step at K p in the thousands; ``_fill_primal_system`` unpacks the blocks.
     """
     T, K = codes.shape
     p, m_y = prob.p, prob.m_y
+    if buffers is None:
+        buffers = _PrimalBuffers.allocate(p, K)
     pair_a, pair_b = np.triu_indices(K)
     pairs = codes[:, pair_a] * codes[:, pair_b]  # (T, K (K + 1) / 2)
     gram = prob.gram_tasks
+    blocks = buffers.blocks
     if gram is not None:
-        blocks = pairs.T @ gram
+        np.matmul(pairs.T, gram, out=blocks)
     else:
-        rows, _ = prob.triu
-        blocks = np.zeros((len(pair_a), len(rows)))
-        step = max(1, _CHUNK_ELEMENTS // len(rows))
+        blocks[:] = 0.0
+        step = max(1, _CHUNK_ELEMENTS // blocks.shape[1])
         for lo in range(0, T, step):
-            blocks += pairs[lo : lo + step].T @ prob.packed_grams(lo, min(lo + step, T))
-    # vec(L_o) is column-major for L_o (p, K): entry (j, a) sits at a p + j, so block (a, b) of M
-    # couples L_o[:, a] with L_o[:, b]
-    rows, cols = prob.triu
-    M = np.empty((K, p, K, p))
-    block = np.empty((p, p))
-    for pair, (a, b) in enumerate(zip(pair_a.tolist(), pair_b.tolist(), strict=True)):
-        block[rows, cols] = blocks[pair]
-        block[cols, rows] = blocks[pair]
-        M[a, :, b, :] = block
-        M[b, :, a, :] = block
-    M2 = M.reshape(K * p, K * p)
-    M2.flat[:: K * p + 1] += lam
+            hi = min(lo + step, T)
+            blocks += pairs[lo:hi].T @ _packed_grams_kernel(prob.Phi_w, lo, hi)
+    _fill_primal_system(blocks, K, p, float(lam), buffers.M)
     R = (codes.T @ prob.phi_t_y.reshape(T, p * m_y)).reshape(K * p, m_y)
-    X = _spd_solve(M2, R)  # (K p, m_y): column o is vec(L_o), entry (j, a) of L_o at a p + j
+    # (K p, m_y): column o is vec(L_o), entry (j, a) of L_o at a p + j
+    X = _spd_solve(buffers.M, np.asfortranarray(R))
     # L[j m_y + o, a] = L_o[j, a]
     L: FloatArray = np.ascontiguousarray(X.reshape(K, p, m_y).transpose(1, 2, 0)).reshape(p * m_y, K)
     return L
@@ -838,7 +844,8 @@ def _l_step_dual(prob: _Problem, codes: FloatArray, lam: float) -> FloatArray:
     """The same L from the N x N dual: vec(L_o) = Z (Z^T Z + lam I)^-1 y_o, z_i = s_k(i) (x) phi_i.
 
     Z^T Z = (S_v S_v^T) o (Phi_w Phi_w^T) by the mixed-product rule, and Z gamma_o folds back to
-    L_o = Phi_w^T diag(gamma_o) S_v, so neither Z nor the Kronecker columns are ever formed.
+    L_o = Phi_w^T diag(gamma_o) S_v, so neither Z nor the Kronecker columns are ever formed. (``fit``
+    runs this step inside ``_dual_rounds``, in the coordinates of ``_Problem.view_basis``.)
     """
     flat, task = prob.views
     K = codes.shape[1]
@@ -849,6 +856,571 @@ def _l_step_dual(prob: _Problem, codes: FloatArray, lam: float) -> FloatArray:
     E = (gamma[:, :, None] * Sv[:, None, :]).reshape(len(flat), prob.m_y * K)
     L: FloatArray = (prob.phi_flat[flat].T @ E).reshape(prob.p * prob.m_y, K)  # (p, m_y K) is L row-major
     return L
+
+
+def _relative_change(L: FloatArray, codes: FloatArray, L_old: FloatArray, codes_old: FloatArray) -> float:
+    """||W - W_old||_F / ||W||_F for W = L codes^T (d, T), without forming either W.
+
+    [L, L_old] = Q R (thin QR, d x 2K) gives W - W_old = Q R [codes, -codes_old]^T and W = Q R_11 codes^T,
+    and Q has orthonormal columns: two (2K, T) products instead of two (d, T) ones (47 MB each at
+    d = 5850, T = 1000). Householder QR is backward stable, so the difference is as accurate as one
+    taken between the two products.
+    """
+    K = L.shape[1]
+    # mode "r" returns R alone, as an array (numpy's stubs type every mode as a QR result)
+    R = cast(FloatArray, np.linalg.qr(np.concatenate([L, L_old], axis=1), mode="r"))
+    diff = float(np.linalg.norm(R @ np.concatenate([codes, -codes_old], axis=1).T))
+    scale = float(np.linalg.norm(R[:, :K] @ codes.T))
+    return diff / scale if scale > 0 else (0.0 if diff == 0 else math.inf)
+
+
+# ---------------------------------------------------------------------------------------------------
+# compiled kernels: the lasso, the primal system's Gram matrices and blocks, and whole rounds of the
+# dual form. Small problems (the paper's 16 views: 375 rounds of some 30,000 multiply-adds each) are
+# bound by per-call overhead, which numpy pays on every one of a round's ~30 array operations.
+
+
+@numba.njit(cache=True, nogil=True)
+def _lasso_value_one(H: FloatArray, b: FloatArray, s: FloatArray, mu: float) -> float:
+    """s^T H s - 2 b^T s + mu ||s||_1: one task's lasso, up to the constant ||y||^2."""
+    K = s.shape[0]
+    value = 0.0
+    l1 = 0.0
+    for j in range(K):
+        hs = 0.0
+        for i in range(K):
+            hs += H[j, i] * s[i]
+        value += s[j] * (hs - 2.0 * b[j])
+        l1 += abs(s[j])
+    return value + mu * l1
+
+
+@numba.njit(cache=True, nogil=True)
+def _support_solve_one(
+    H: FloatArray, b: FloatArray, s: FloatArray, mu: float, A: FloatArray, x: FloatArray, idx: IntArray
+) -> bool:
+    """The exact lasso minimiser of one task if its support and signs are already those of ``s``.
+
+    On the support A with signs sigma the optimality conditions are linear, H_AA s_A = b_A - mu / 2
+    sigma_A (with mu = 0 the support is every coordinate with H_jj > 0); the solution is the minimiser
+    iff its signs are sigma and |b_j - (H s)_j| <= mu / 2 off A (KKT). It replaces ``s`` (and True is
+    returned) when those checks pass and the lasso value did not rise. Coordinate descent converges
+    only linearly when the basis columns are correlated for a task (hundreds of sweeps); once it has
+    found the support this one solve finishes the job. ``A`` (K, K), ``x`` (K,) and ``idx`` (K,) are
+    scratch.
+    """
+    K = s.shape[0]
+    m = 0
+    for j in range(K):
+        if (H[j, j] > 0.0) if mu == 0.0 else (s[j] != 0.0):
+            idx[m] = j
+            m += 1
+    for u in range(m):
+        for v in range(m):
+            A[u, v] = H[idx[u], idx[v]]
+        x[u] = b[idx[u]] - 0.5 * mu * np.sign(s[idx[u]])
+    # Gaussian elimination with partial pivoting (LAPACK's gesv); an exact zero pivot is a singular
+    # support (duplicate basis columns): stay with descent
+    for c in range(m):
+        piv = c
+        for r in range(c + 1, m):
+            if abs(A[r, c]) > abs(A[piv, c]):
+                piv = r
+        if A[piv, c] == 0.0:
+            return False
+        if piv != c:
+            for v in range(m):
+                A[c, v], A[piv, v] = A[piv, v], A[c, v]
+            x[c], x[piv] = x[piv], x[c]
+        for r in range(c + 1, m):
+            f = A[r, c] / A[c, c]
+            for v in range(c + 1, m):
+                A[r, v] -= f * A[c, v]
+            x[r] -= f * x[c]
+    for c in range(m - 1, -1, -1):
+        acc = x[c]
+        for v in range(c + 1, m):
+            acc -= A[c, v] * x[v]
+        x[c] = acc / A[c, c]
+    cand = np.zeros(K)
+    for u in range(m):
+        if not np.isfinite(x[u]):
+            return False
+        if mu != 0.0 and np.sign(x[u]) != np.sign(s[idx[u]]):
+            return False
+        cand[idx[u]] = x[u]
+    bmax = 0.0
+    for j in range(K):
+        bmax = max(bmax, abs(b[j]))
+    bound = 0.5 * mu * (1.0 + 1e-9) + 1e-12 * (bmax + mu)
+    u = 0
+    for j in range(K):
+        if u < m and idx[u] == j:
+            u += 1
+            continue
+        hx = 0.0
+        for i in range(K):
+            hx += H[j, i] * cand[i]
+        if not abs(b[j] - hx) <= bound:
+            return False
+    if not _lasso_value_one(H, b, cand, mu) <= _lasso_value_one(H, b, s, mu):
+        return False
+    s[:] = cand
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _cd_sweep_one(H: FloatArray, b: FloatArray, s: FloatArray, mu: float, g: FloatArray) -> float:
+    """One cyclic coordinate-descent sweep over one task's code, in place; the largest move.
+
+    Coordinate j's exact minimiser is soft(b_j - sum_{l != j} H_jl s_l, mu / 2) / H_jj (0 where
+    H_jj = 0: a basis column that predicts nothing for the task gets no weight). ``g`` (K,) is scratch
+    for H s, recomputed each sweep so rounding does not accumulate.
+    """
+    K = s.shape[0]
+    for j in range(K):
+        acc = 0.0
+        for i in range(K):
+            acc += H[j, i] * s[i]
+        g[j] = acc
+    change = 0.0
+    for j in range(K):
+        d = H[j, j]
+        inv = 1.0 / d if d > 0.0 else 0.0
+        old = s[j]
+        r = b[j] - g[j] + d * old
+        new = np.sign(r) * max(abs(r) - 0.5 * mu, 0.0) * inv
+        step = new - old
+        for i in range(K):
+            g[i] += H[j, i] * step  # H is symmetric: column j is row j
+        s[j] = new
+        change = max(change, abs(step))
+    return change
+
+
+@numba.njit(cache=True, nogil=True)
+def _lasso_kernel(
+    H: FloatArray, b: FloatArray, codes0: FloatArray, mu: float, max_sweeps: int, tol: float
+) -> tuple[FloatArray, int, bool]:
+    """``_lasso``, one task at a time (the tasks' lassos are independent).
+
+    Each task starts with a support solve on the warm start's support; then sweeps of coordinate
+    descent, each followed by a support solve, until one is accepted or a sweep moves no code by more
+    than ``tol`` x the task's largest |code|, at most ``max_sweeps`` sweeps. Returns the codes, the
+    sweeps of the slowest task and whether every task finished before the cap.
+    """
+    T, K = codes0.shape
+    codes = codes0.copy()
+    A = np.empty((K, K))
+    x = np.empty(K)
+    g = np.empty(K)
+    idx = np.empty(K, dtype=np.int64)
+    most = 0
+    converged = True
+    for t in range(T):
+        s = codes[t]
+        done = _support_solve_one(H[t], b[t], s, mu, A, x, idx)
+        sweeps = 0
+        while sweeps < max_sweeps and not done:
+            sweeps += 1
+            change = _cd_sweep_one(H[t], b[t], s, mu, g)
+            largest = 0.0
+            for j in range(K):
+                largest = max(largest, abs(s[j]))
+            moving = change > tol * largest
+            done = _support_solve_one(H[t], b[t], s, mu, A, x, idx) or not moving
+        most = max(most, sweeps)
+        converged = converged and done
+    return codes, most, converged
+
+
+@numba.njit(cache=True, nogil=True)
+def _packed_grams_kernel(Phi_w: FloatArray, lo: int, hi: int) -> FloatArray:
+    """(hi - lo, p (p + 1) / 2): upper triangles, row by row, of G_k = Phi_k^T A_k Phi_k, tasks lo .. hi - 1.
+
+    One BLAS product per task into a (p, p) scratch that stays in cache, then its upper triangle
+    copied out: faster than numpy's batched product of all tasks followed by a gather of the triangles
+    (845 MB of full Gram matrices at T = 1000, p = 325).
+    """
+    p = Phi_w.shape[2]
+    out = np.empty((hi - lo, p * (p + 1) // 2))
+    for t in range(lo, hi):
+        Phi = np.ascontiguousarray(Phi_w[t])
+        G = np.dot(np.ascontiguousarray(Phi.T), Phi)
+        off = 0
+        for a in range(p):
+            for c in range(a, p):
+                out[t - lo, off + c - a] = G[a, c]
+            off += p - a
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_primal_system(blocks: FloatArray, K: int, p: int, lam: float, M: FloatArray) -> None:
+    """M = blocks unpacked + lam I in place; block (a, b) = block (b, a) = the packed row of pair a <= b.
+
+    M is in Fortran order, so each block is written a column at a time (contiguous), reading the packed
+    triangle (which fits in cache) partly out of order instead.
+    """
+    pair = 0
+    for a in range(K):
+        for b in range(a, K):
+            src = blocks[pair]
+            pair += 1
+            for col in range(p):
+                # packed index of (row, col): row * p - row (row - 1) / 2 + col - row above the
+                # diagonal, and with row and col swapped below it (contiguous there)
+                for row in range(col + 1):
+                    v = src[row * p - row * (row - 1) // 2 + col - row]
+                    M[a * p + row, b * p + col] = v
+                    if a != b:
+                        M[b * p + row, a * p + col] = v
+                base = col * p - col * (col - 1) // 2 - col
+                for row in range(col + 1, p):
+                    v = src[base + row]
+                    M[a * p + row, b * p + col] = v
+                    if a != b:
+                        M[b * p + row, a * p + col] = v
+    for i in range(K * p):
+        M[i, i] += lam
+
+
+@numba.njit(cache=True, nogil=True)
+def _spd_solve_kernel(A: FloatArray, Y: FloatArray) -> FloatArray:
+    """A^-1 Y for symmetric positive definite A (N, N), Y (N, m): Cholesky, then forward and back
+    substitution a block of rows at a time, so that all but the diagonal blocks are BLAS products.
+
+    Up to one block the factorisation is written out here: at N = 16, LAPACK's call through numpy
+    (a copy to Fortran order, the call, zeroing the upper triangle) takes longer than the N^3 / 6
+    multiply-adds. LAPACK factors anything larger, and anything this loop finds not positive
+    definite (so that the error is LAPACK's).
+    """
+    n, m = Y.shape
+    C = np.zeros((n, n))
+    small = n <= _SUBSTITUTION_BLOCK
+    if small:
+        for j in range(n):
+            d = A[j, j]
+            for k in range(j):
+                d -= C[j, k] * C[j, k]
+            if not d > 0.0:
+                small = False
+                break
+            C[j, j] = math.sqrt(d)
+            for i in range(j + 1, n):
+                acc = A[i, j]
+                for k in range(j):
+                    acc -= C[i, k] * C[j, k]
+                C[i, j] = acc / C[j, j]
+    if not small:
+        C = np.ascontiguousarray(np.linalg.cholesky(A))  # lower, C order
+    X = Y.copy()
+    for i0 in range(0, n, _SUBSTITUTION_BLOCK):  # C Z = Y
+        i1 = min(i0 + _SUBSTITUTION_BLOCK, n)
+        if i0 > 0:
+            X[i0:i1] -= np.dot(np.ascontiguousarray(C[i0:i1, :i0]), np.ascontiguousarray(X[:i0]))
+        for i in range(i0, i1):
+            for j in range(i0, i):
+                c = C[i, j]
+                for o in range(m):
+                    X[i, o] -= c * X[j, o]
+            d = C[i, i]
+            for o in range(m):
+                X[i, o] /= d
+    for i1 in range(n, 0, -_SUBSTITUTION_BLOCK):  # C^T X = Z
+        i0 = max(i1 - _SUBSTITUTION_BLOCK, 0)
+        if i1 < n:
+            X[i0:i1] -= np.dot(np.ascontiguousarray(C[i1:, i0:i1].T), np.ascontiguousarray(X[i1:]))
+        for i in range(i1 - 1, i0 - 1, -1):
+            for j in range(i + 1, i1):
+                c = C[j, i]
+                for o in range(m):
+                    X[i, o] -= c * X[j, o]
+            d = C[i, i]
+            for o in range(m):
+                X[i, o] /= d
+    return X
+
+
+@numba.njit(cache=True, nogil=True)
+def _dual_rounds(
+    Rt: FloatArray,
+    gram: FloatArray,
+    Yv: FloatArray,
+    task: IntArray,
+    codes: FloatArray,
+    Bv: FloatArray,
+    w_prev: FloatArray,
+    perp2: float,
+    mu: float,
+    lam: float,
+    max_iter: int,
+    tol: float,
+    lasso_max_iter: int,
+    lasso_tol: float,
+    history: FloatArray,
+    changes: FloatArray,
+    sweeps: IntArray,
+) -> tuple[FloatArray, FloatArray, int, bool]:
+    """Rounds of Algorithm 2 with the dual L step, L kept as coordinates F in an orthonormal basis Q.
+
+    The weighted design rows are phi_i = Q Rt[i] (``_Problem.view_basis``: Phi_v^T = Q R, Q (p, r)
+    with orthonormal columns, r = min(p, N)). Every dual L step returns L_o = Phi_v^T diag(gamma_o) S_v,
+    whose columns lie in span Q, and the balance only rescales columns, so after the first round
+    L.reshape(p, m_y K) = Q F exactly, F (r, m_y K) = R E with E[i, o K + a] = gamma_io s_k(i)a. In
+    these coordinates every quantity of a round is an r-sized product: B_i = Rt[i] F (the rows of
+    ``_code_design``), ||L_j||^2 = ||F_j||^2 (balance and penalty), W = L S^T = (Q (x) I) F S^T, so
+    ||Delta W|| = ||Delta (F S^T)||. L itself (p m_y K values) is formed once, after the last round.
+
+    Parameters
+    ----------
+    Rt : (N, r), gram : (N, N) = Phi_v Phi_v^T, Yv : (N, m_y) the weighted labels, task : (N,) task of
+        each weighted view
+    codes : (T, K) the start; Bv : (N, m_y K) its rows B_i for the start's L (any L: the first S step
+        needs only these); w_prev : (r m_y, T) the start's W in coordinates and perp2 the squared
+        norm of the rest of it (outside span Q)
+    history (max_iter + 1,), changes (max_iter,), sweeps (max_iter,)
+        Filled from index 1, 0 and 0 on.
+
+    Returns the codes, F, the rounds run and whether the last met ``tol``.
+    """
+    N, r = Rt.shape
+    m_y = Yv.shape[1]
+    T, K = codes.shape
+    R = np.ascontiguousarray(Rt.T)
+    H = np.empty((T, K, K))
+    b = np.empty((T, K))
+    A = np.empty((N, N))
+    E = np.empty((N, m_y * K))
+    F = np.zeros((r, m_y * K))
+    _gram_and_loss(Bv, Yv, task, codes, H, b)
+    for it in range(max_iter):
+        # S step
+        codes, n_sweeps, _ = _lasso_kernel(H, b, codes, mu, lasso_max_iter, lasso_tol)
+        sweeps[it] = n_sweeps
+        # L step: (S_v S_v^T o gram + lam I) gamma = Yv, then F = R E
+        for i in range(N):
+            for j in range(N):
+                dot = 0.0
+                for a in range(K):
+                    dot += codes[task[i], a] * codes[task[j], a]
+                A[i, j] = dot * gram[i, j]
+            A[i, i] += lam
+        gamma = _spd_solve_kernel(A, Yv)
+        for i in range(N):
+            k = task[i]
+            for o in range(m_y):
+                for a in range(K):
+                    E[i, o * K + a] = gamma[i, o] * codes[k, a]
+        F = np.dot(R, E)
+        l2 = _balance_coordinates(F, codes, mu, lam)
+        # the next S step's rows and Gram form, and the objective (``_penalised``)
+        Bv = np.dot(Rt, F)
+        loss = _gram_and_loss(Bv, Yv, task, codes, H, b)
+        l1 = 0.0
+        for k in range(T):
+            for a in range(K):
+                l1 += abs(codes[k, a])
+        history[it + 1] = loss + mu * l1 + lam * l2
+        # the stopping rule: W = L S^T in coordinates, w[c m_y + o, k] = sum_a F[c, o K + a] s_ka
+        w = np.dot(F.reshape(r * m_y, K), np.ascontiguousarray(codes.T))
+        diff2 = perp2
+        size2 = 0.0
+        for row in range(r * m_y):
+            for k in range(T):
+                step = w[row, k] - w_prev[row, k]
+                diff2 += step * step
+                size2 += w[row, k] * w[row, k]
+        w_prev = w
+        perp2 = 0.0
+        diff, size = math.sqrt(diff2), math.sqrt(size2)
+        changes[it] = diff / size if size > 0.0 else (0.0 if diff == 0.0 else math.inf)
+        if changes[it] <= tol:
+            return codes, F, it + 1, True
+    return codes, F, max_iter, False
+
+
+@numba.njit(cache=True, nogil=True)
+def _gram_and_loss(
+    Bv: FloatArray, Yv: FloatArray, task: IntArray, codes: FloatArray, H: FloatArray, b: FloatArray
+) -> float:
+    """One pass over the rows B_i (N, m_y K): the S step's H_k = sum_i B_i^T B_i and b_k = sum_i B_i^T y_i
+    into ``H``, ``b``, and the loss sum_i ||y_i - B_i s_k(i)||^2 (from residuals) as the result.
+
+    A task's views are consecutive (``task`` does not decrease). Entry (a, c) of B_i^T B_i is a sum
+    over o of x[o K + a] x[o K + c], x the row; summed along the whole row instead, as x[j] x[j + d]
+    for each offset d = c - a, every product has an accumulator of its own (a loop over (a, c) inside
+    would be short dependent chains), and the sums fold into H_k once per task.
+    """
+    N, m_y = Yv.shape
+    K = codes.shape[1]
+    width = m_y * K
+    H[:] = 0.0
+    b[:] = 0.0
+    acc = np.empty((K, width))
+    acc_b = np.empty(width)
+    loss = 0.0
+    i = 0
+    while i < N:
+        k = task[i]
+        acc[:] = 0.0
+        acc_b[:] = 0.0
+        while i < N and task[i] == k:
+            x = Bv[i]
+            for d in range(K):
+                for j in range(width - d):
+                    acc[d, j] += x[j] * x[j + d]
+            for o in range(m_y):
+                y = Yv[i, o]
+                pred = 0.0
+                for a in range(K):
+                    v = x[o * K + a]
+                    acc_b[o * K + a] += v * y
+                    pred += v * codes[k, a]
+                loss += (y - pred) ** 2
+            i += 1
+        # (index arithmetic, not j % K: an integer division per entry costs more than the sums)
+        for d in range(K):
+            for o in range(m_y):
+                for a in range(K - d):
+                    H[k, a, a + d] += acc[d, o * K + a]
+        for a in range(K):
+            for c in range(a):
+                H[k, a, c] = H[k, c, a]
+        for o in range(m_y):
+            for a in range(K):
+                b[k, a] += acc_b[o * K + a]
+    return loss
+
+
+@numba.njit(cache=True, nogil=True)
+def _balance_coordinates(F: FloatArray, codes: FloatArray, mu: float, lam: float) -> float:
+    """``_rebalance`` in place on L's coordinates F (r, m_y K); returns ||L||_F^2 = ||F||_F^2 after it.
+
+    Column j of L is entries o K + j of every row of F. The loops run along whole rows of F (m_y K
+    contiguous values, one accumulator each) and fold into the K columns at the end: a loop over the
+    K columns inside would be K short dependent chains.
+    """
+    r, width = F.shape
+    T, K = codes.shape
+    sums = np.zeros(width)
+    for c in range(r):
+        for j in range(width):
+            sums[j] += F[c, j] * F[c, j]
+    m_y = width // K
+    l2 = np.zeros(K)
+    for o in range(m_y):
+        for a in range(K):
+            l2[a] += sums[o * K + a]
+    l1 = np.zeros(K)
+    for k in range(T):
+        for a in range(K):
+            l1[a] += abs(codes[k, a])
+    scale = np.ones(K)
+    for a in range(K):
+        if mu > 0.0 and l2[a] > 0.0 and l1[a] > 0.0:
+            scale[a] = np.cbrt(mu * l1[a] / (2.0 * lam * l2[a]))
+    tiled = np.empty(width)
+    for o in range(m_y):
+        for a in range(K):
+            tiled[o * K + a] = scale[a]
+    for c in range(r):
+        for j in range(width):
+            F[c, j] *= tiled[j]
+    for k in range(T):
+        for a in range(K):
+            codes[k, a] /= scale[a]
+    total = 0.0
+    for a in range(K):
+        total += l2[a] * scale[a] * scale[a]
+    return total
+
+
+# ---------------------------------------------------------------------------------------------------
+# the rounds (Algorithm 2, step 3)
+
+
+@dataclass(frozen=True)
+class _Rounds:
+    L: FloatArray  # (d, K)
+    codes: FloatArray  # (T, K)
+    history: list[float]  # F after the start and after each round
+    changes: list[float]
+    sweeps: list[int]
+    converged: bool
+
+
+def _rounds_primal(
+    prob: _Problem, hp: MTKRHyperparameters, L: FloatArray, codes: FloatArray, Bw: FloatArray, F0: float
+) -> _Rounds:
+    """Rounds with the primal L step: a Python loop, each round a handful of large BLAS calls."""
+    buffers = _PrimalBuffers.allocate(prob.p, hp.latent_k)
+    history, changes, sweeps = [F0], [], []
+    converged = False
+    for _ in range(hp.max_iter):
+        lasso = _s_step(prob, Bw, codes, hp)
+        sweeps.append(lasso.sweeps)
+        L_new = _l_step_primal(prob, lasso.codes, hp.lam, buffers)
+        L_new, codes_new = _rebalance(L_new, lasso.codes, hp.mu, hp.lam)
+        Bw = _code_design(prob, L_new)
+        history.append(_penalised(prob, Bw, L_new, codes_new, hp.mu, hp.lam))
+        changes.append(_relative_change(L_new, codes_new, L, codes))
+        L, codes = L_new, codes_new
+        if changes[-1] <= hp.tol:
+            converged = True
+            break
+    return _Rounds(L, codes, history, changes, sweeps, converged)
+
+
+def _rounds_dual(
+    prob: _Problem, hp: MTKRHyperparameters, L: FloatArray, codes: FloatArray, Bw: FloatArray, F0: float
+) -> _Rounds:
+    """Rounds with the dual L step, all inside the compiled ``_dual_rounds``."""
+    flat, task = prob.views
+    K = hp.latent_k
+    p, m_y, T = prob.p, prob.m_y, prob.n_tasks
+    Q, Rt = prob.view_basis
+    r = Q.shape[1]
+    # the start in coordinates: its part in span Q, and what lies outside (only the first round's
+    # change sees that: every later L is in span Q)
+    L_wide = L.reshape(p, m_y * K)
+    F_start = Q.T @ L_wide
+    w_start = F_start.reshape(r * m_y, K) @ codes.T
+    perp = (L_wide - Q @ F_start).reshape(p * m_y, K) @ codes.T
+    history = np.empty(hp.max_iter + 1)
+    history[0] = F0
+    changes = np.empty(hp.max_iter)
+    sweeps = np.zeros(hp.max_iter, dtype=np.int64)
+    codes_out, F, n_iter, converged = _dual_rounds(
+        Rt,
+        prob.gram_views,
+        np.ascontiguousarray(prob.Y_w.reshape(-1, m_y)[flat]),
+        task.astype(np.int64),
+        np.ascontiguousarray(codes),
+        np.ascontiguousarray(Bw.reshape(T * prob.n_max, m_y * K)[flat]),
+        np.ascontiguousarray(w_start),
+        float(np.einsum("ij,ij->", perp, perp)),
+        float(hp.mu),
+        float(hp.lam),
+        int(hp.max_iter),
+        float(hp.tol),
+        int(hp.lasso_max_iter),
+        float(hp.lasso_tol),
+        history,
+        changes,
+        sweeps,
+    )
+    if n_iter > 0:
+        L = np.ascontiguousarray((Q @ F).reshape(p * m_y, K))
+        codes = codes_out
+    return _Rounds(
+        L,
+        codes,
+        history[: n_iter + 1].tolist(),
+        changes[:n_iter].tolist(),
+        sweeps[:n_iter].tolist(),
+        bool(converged),
+    )
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -1106,12 +1678,6 @@ class FitReport:
     timings_ms: dict[str, float]
 
 
-def _relative_change(new: FloatArray, old: FloatArray) -> float:
-    scale = float(np.linalg.norm(new))
-    diff = float(np.linalg.norm(new - old))
-    return diff / scale if scale > 0 else (0.0 if diff == 0 else math.inf)
-
-
 def fit(tasks: Sequence[TaskData], hp: MTKRHyperparameters | None = None) -> MTKRModel:
     """Fit the shared basis L and codes S to the tasks' views (Algorithm 2).
 
@@ -1146,40 +1712,24 @@ def fit_with_report(
     t1 = time.perf_counter()
     L, codes = _svd_init(_per_task_ridge(prob, hp.ridge), K)
     Bw = _code_design(prob, L)
-    history = [_penalised(prob, Bw, L, codes, hp.mu, hp.lam)]
+    start = _penalised(prob, Bw, L, codes, hp.mu, hp.lam)
     method = _l_step_method(prob, K)
     t2 = time.perf_counter()
-    sweeps: list[int] = []
-    changes: list[float] = []
-    W = L @ codes.T
-    converged = False
-    for _ in range(hp.max_iter):
-        lasso = _s_step(prob, Bw, codes, hp)
-        sweeps.append(lasso.sweeps)
-        L = _l_step(prob, lasso.codes, hp.lam, method)
-        L, codes = _rebalance(L, lasso.codes, hp.mu, hp.lam)
-        Bw = _code_design(prob, L)
-        history.append(_penalised(prob, Bw, L, codes, hp.mu, hp.lam))
-        W_new = L @ codes.T
-        changes.append(_relative_change(W_new, W))
-        W = W_new
-        if changes[-1] <= hp.tol:
-            converged = True
-            break
+    rounds = (_rounds_dual if method == "dual" else _rounds_primal)(prob, hp, L, codes, Bw, start)
     t3 = time.perf_counter()
     model = MTKRModel(
-        L=L,
-        S=codes.T,
+        L=rounds.L,
+        S=rounds.codes.T,
         centres=prob.centres,
         task_names=prob.names,
         hyperparameters=replace(hp, bandwidth=prob.bandwidth),
-        objective_history=np.array(history),
-        change_history=np.array(changes),
-        converged=converged,
-        n_iter=len(changes),
+        objective_history=np.array(rounds.history),
+        change_history=np.array(rounds.changes),
+        converged=rounds.converged,
+        n_iter=len(rounds.changes),
     )
     timings = {"prepare": t1 - t0, "init": t2 - t1, "iterate": t3 - t2, "total": time.perf_counter() - t0}
-    report = FitReport(method, tuple(sweeps), {k: 1e3 * v for k, v in timings.items()})
+    report = FitReport(method, tuple(rounds.sweeps), {k: 1e3 * v for k, v in timings.items()})
     return model, report
 
 
