@@ -24,7 +24,7 @@ RUN apt-get update \
 # Dependencies first, from pyproject.toml alone: this layer is rebuilt only when they change.
 COPY pyproject.toml README.md ./
 COPY docker/requirements.py ./docker/requirements.py
-RUN python docker/requirements.py pyproject.toml > /tmp/requirements.txt \
+RUN python docker/requirements.py pyproject.toml physics > /tmp/requirements.txt \
     && pip install -r /tmp/requirements.txt \
     && rm /tmp/requirements.txt
 

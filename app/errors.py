@@ -62,6 +62,10 @@ class InvalidNameError(InvalidInputError):
     file is touched."""
 
 
+class PhysicsUnavailableError(CagenetError):
+    """pymunk, the optional physics engine, is not installed (``pip install 'cagenet[physics]'``)."""
+
+
 class StoreError(CagenetError):
     """The model store cannot do what was asked (base of the store's errors)."""
 
@@ -111,3 +115,40 @@ class UnsupportedSchemaError(CorruptVersionError):
 
     Not damage, but not servable either, so it is refused like a corrupt version.
     """
+
+
+class CalibrationError(InvalidInputError):
+    """A camera or robot calibration that is refused: the message gives the numbers behind the refusal.
+
+    ``numbers`` holds them as plain values (errors in px and mm, counts, ids) for callers that report
+    them (the service adds them to its problem document).
+    """
+
+    def __init__(self, message: str, **numbers: object) -> None:
+        super().__init__(message)
+        self.numbers = numbers
+
+
+class MissingMarkersError(CalibrationError):
+    """Too few of the layout's markers were found in the image (none, or fewer than the minimum)."""
+
+
+class DuplicateMarkerError(CalibrationError):
+    """A marker id occurs twice: in the layout, or detected twice in the image."""
+
+
+class CollinearPointsError(CalibrationError):
+    """Calibration points (nearly) on one line: a plane's homography or a rigid transform is undefined."""
+
+
+class IllConditionedCalibrationError(CalibrationError):
+    """The points do not pin the transform down: near-degenerate geometry, coincident points, a mirrored
+    table frame, or points on both sides of the camera's horizon."""
+
+
+class CalibrationAccuracyError(CalibrationError):
+    """The fitted transform leaves residuals above the accepted threshold (reprojection or fit error)."""
+
+
+class CalibrationNotFoundError(StoreError, LookupError):
+    """No stored calibration of that name (or version)."""

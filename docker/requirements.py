@@ -1,4 +1,5 @@
-"""Print the runtime requirements of pyproject.toml, one per line (the image's cached dependency layer)."""
+"""Print the runtime requirements of pyproject.toml, one per line, with those of the named optional
+groups (the image's cached dependency layer): ``python docker/requirements.py pyproject.toml physics``."""
 
 from __future__ import annotations
 
@@ -6,11 +7,15 @@ import sys
 import tomllib
 
 
-def main(path: str) -> None:
+def requirements(path: str, extras: list[str]) -> list[str]:
     with open(path, "rb") as f:
         project = tomllib.load(f)["project"]
-    print("\n".join(project["dependencies"]))
+    found = list(project["dependencies"])
+    for extra in extras:
+        found += project["optional-dependencies"][extra]
+    return found
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "pyproject.toml")
+    args = sys.argv[1:] or ["pyproject.toml"]
+    print("\n".join(requirements(args[0], args[1:])))

@@ -75,13 +75,15 @@ def test_dependency_layer_lists_the_runtime_requirements() -> None:
     import tomllib
 
     out = subprocess.run(
-        [sys.executable, str(ROOT / "docker" / "requirements.py"), str(ROOT / "pyproject.toml")],
+        [sys.executable, str(ROOT / "docker" / "requirements.py"), str(ROOT / "pyproject.toml"), "physics"],
         capture_output=True,
         text=True,
         check=True,
     )
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    assert out.stdout.split("\n")[:-1] == project["dependencies"]
+    expected = project["dependencies"] + project["optional-dependencies"]["physics"]
+    assert out.stdout.split("\n")[:-1] == expected
+    assert "docker/requirements.py pyproject.toml physics" in DOCKERFILE, "the image can verify grasps"
 
 
 def test_healthcheck_probes_a_real_route() -> None:
