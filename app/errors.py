@@ -1,5 +1,7 @@
 """One error family for every layer. HTTP status codes are assigned in exactly one place (the API)."""
 
+from typing import Any
+
 
 class CagenetError(Exception):
     """Base of every error cagenet raises on purpose."""
@@ -124,9 +126,9 @@ class CalibrationError(InvalidInputError):
     them (the service adds them to its problem document).
     """
 
-    def __init__(self, message: str, **numbers: object) -> None:
+    def __init__(self, message: str, **numbers: Any) -> None:
         super().__init__(message)
-        self.numbers = numbers
+        self.numbers: dict[str, Any] = numbers
 
 
 class MissingMarkersError(CalibrationError):

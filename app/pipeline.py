@@ -20,20 +20,25 @@ from app.core.vision.pipeline import ImageSilhouette, image_silhouette
 from app.errors import InvalidInputError
 
 if TYPE_CHECKING:
+    from app.core.calibration import Calibration
     from app.training.models import StoredPredictor
 
 __all__ = [
     "METHODS",
+    "VERIFY_MODES",
     "CageOutcome",
     "CageRequest",
     "Method",
     "PredictorSource",
+    "Verify",
     "recompute_exact",
     "run_cage",
 ]
 
 Method = Literal["analytic", "learned", "both"]
 METHODS: tuple[Method, ...] = ("analytic", "learned", "both")
+Verify = Literal["none", "physics"]
+VERIFY_MODES: tuple[Verify, ...] = ("none", "physics")
 
 # Returns the predictor of a version (None: the current default) and the milliseconds its load took
 # (0 when it came from a cache). The CLI reads the store each time, the service keeps loaded versions.
@@ -60,6 +65,13 @@ class CageRequest:
     clearance_mm: float = 2.0
     stroke_mm: float = 150.0
     model_version: str | None = None
+    # physics verification (issue 8): simulate the suggested starts and samples in pymunk
+    verify: Verify = "none"
+    verify_samples: int = 20
+    verify_seed: int = 0
+    verify_time_budget_s: float = 5.0
+    # calibration (issue 10): camera -> table -> robot; replaces mm_per_px (docs/calibration.md)
+    calibration: Calibration | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -70,6 +82,14 @@ class CageRequest:
             raise InvalidInputError(f"mm_per_px must be > 0, got {self.mm_per_px!r}")
         if not self.pin_radius_mm >= 0:
             raise InvalidInputError(f"pin_radius_mm must be >= 0, got {self.pin_radius_mm!r}")
+        if self.verify not in VERIFY_MODES:
+            raise InvalidInputError(f"verify must be one of {', '.join(VERIFY_MODES)}, got {self.verify!r}")
+        if self.verify == "physics" and self.method == "learned":
+            raise InvalidInputError(
+                "verify=physics simulates the exact caging set's starts: use method analytic or both"
+            )
+        if self.calibration is not None and self.mm_per_px != 1.0:
+            raise InvalidInputError("give calibration or mm_per_px, not both (the calibration is the scale)")
 
 
 @dataclass
@@ -112,6 +132,9 @@ def run_cage(request: CageRequest, predictors: PredictorSource | None = None) ->
             max_pixels=request.max_pixels,
         )
         points = found.silhouette.polygon_mm
+        if request.calibration is not None:  # calibration: the sub-pixel contour onto the table plane
+            sil = found.silhouette
+            points = request.calibration.table.rectify(sil.contour_px, sil.image_size)
     else:
         points = request.polygon_mm
     learned = None
@@ -140,7 +163,11 @@ def run_cage(request: CageRequest, predictors: PredictorSource | None = None) ->
         t_pins = time.perf_counter()
         pins = pin_configurations(result, clearance_mm=request.clearance_mm, stroke_mm=request.stroke_mm)
         extra = image_ms | {"pins": 1e3 * (time.perf_counter() - t_pins)}
-        doc = caging_document(result, pins, extra, request.mm_per_px if found is not None else None)
+        scale = request.mm_per_px if found is not None and request.calibration is None else None
+        doc = caging_document(result, pins, extra, scale)
+        _add_trust(doc, result)
+        if request.verify == "physics":
+            _add_verification(doc, result, pins, request)
         version = None
         if learned is not None:
             add_learned(doc, result, learned[0].version, learned[1], learned[2])
@@ -158,9 +185,51 @@ def run_cage(request: CageRequest, predictors: PredictorSource | None = None) ->
         "clearance_mm": request.clearance_mm,
         "stroke_mm": request.stroke_mm,
         "mm_per_px": request.mm_per_px if request.image is not None else None,
+        "verify": request.verify,
     }
+    if request.calibration is not None:  # calibration: robot poses, image px, the calibration used
+        from app.core.calibration.document import add_calibration
+
+        add_calibration(outcome.document, request.calibration, points if found is not None else None)
     outcome.document["timings_ms"]["total"] = round(1e3 * (time.perf_counter() - started), 3)
     return outcome
+
+
+def _add_trust(doc: dict[str, Any], result: CagingResult) -> None:
+    """Flag a caging set outside the regime where physics verified it (docs/method.md), rather than
+    returning it as if it were as good as the others."""
+    from app.physics import trust_regime
+
+    if result.primary is None:
+        return
+    trust = trust_regime(result.polygon, result, pin_radius=result.pin_radius)
+    doc["caging_set"]["analytic"]["trust"] = {
+        "trusted": trust["trusted"],
+        "reason": trust["reason"],
+        "solidity": round(float(trust["solidity"]), 6),
+        "thin_part_cells": round(float(trust["thin_part_cells"]), 3),
+        "cliff_ratio": None if trust["cliff_ratio"] is None else round(float(trust["cliff_ratio"]), 3),
+    }
+    if not trust["trusted"]:
+        doc.setdefault("warnings", []).append(f"caging set not trusted: {trust['reason']}")
+
+
+def _add_verification(
+    doc: dict[str, Any], result: CagingResult, pins: list[PinConfiguration], request: CageRequest
+) -> None:
+    from app.physics import verify_caging
+
+    started = time.perf_counter()
+    verification = verify_caging(
+        result,
+        pins,
+        request.verify_samples,
+        request.verify_samples,
+        seed=request.verify_seed,
+        time_budget_s=request.verify_time_budget_s,
+    )
+    doc["verification"] = {"engine": "pymunk", **verification.to_dict()}
+    doc["timings_ms"]["verify"] = round(1e3 * (time.perf_counter() - started), 3)
 
 
 def recompute_exact(document: dict[str, Any]) -> CageOutcome:

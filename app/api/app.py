@@ -16,7 +16,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app import __version__
 from app.api.problems import PROBLEM_MEDIA_TYPE, Problem, install_problem_handlers
-from app.api.routes import cages, models, objects, system, views
+from app.api.routes import cages, calibrations, models, objects, system, views
 from app.api.schemas import CageJsonRequest, ObjectUpload
 from app.api.settings import Settings
 from app.api.state import ServiceState
@@ -138,7 +138,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.cagenet = state
     install_problem_handlers(app)
-    for router in (cages.router, models.router, objects.router, system.router, views.router):
+    for router in (
+        cages.router,
+        models.router,
+        objects.router,
+        system.router,
+        views.router,
+        calibrations.router,
+    ):
         app.include_router(router)
     app.middleware("http")(state.metrics.middleware)
 

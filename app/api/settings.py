@@ -71,6 +71,37 @@ class Settings(BaseSettings):
         20.0, gt=0, le=10_000, description="height of the object's extruded solid in the 3-D views"
     )
 
+    # -- calibrations and robot execution (docs/calibration.md) ------------------------------------
+    calibrations_dir: Path | None = Field(
+        None, description="stored calibrations (default: <store>/calibrations)"
+    )
+    calibration_max_rms_px: float = Field(
+        1.0, gt=0, le=100, description="refuse a table calibration whose RMS reprojection error is above this"
+    )
+    calibration_min_markers: int = Field(
+        3, ge=1, le=1000, description="fewest layout markers a calibration needs"
+    )
+    ur_approach_height_mm: float = Field(
+        80.0, gt=0, le=2000, description="pins' tips above the table on approach"
+    )
+    ur_grasp_height_mm: float = Field(
+        2.0, ge=0, le=500, description="pins' tips above the table while squeezing"
+    )
+    ur_lift_height_mm: float = Field(
+        60.0, ge=0, le=2000, description="lift after the squeeze, above the grasp"
+    )
+    ur_joint_speed_rad_s: float = Field(0.5, gt=0, le=3.2, description="movej speed to the approach pose")
+    ur_joint_acceleration_rad_s2: float = Field(1.0, gt=0, le=40, description="movej acceleration")
+    ur_linear_speed_mm_s: float = Field(100.0, gt=0, le=1000, description="movel speed of the lift")
+    ur_descent_speed_mm_s: float = Field(25.0, gt=0, le=500, description="movel speed of the descent")
+    ur_linear_acceleration_mm_s2: float = Field(500.0, gt=0, le=5000, description="movel acceleration")
+    ur_open_output: int = Field(0, ge=0, le=7, description="standard digital output that opens the pins")
+    ur_close_output: int = Field(1, ge=0, le=7, description="standard digital output that squeezes")
+    ur_opening_analog_x: int = Field(0, ge=0, le=1, description="analog output: x pair opening / stroke")
+    ur_opening_analog_y: int = Field(1, ge=0, le=1, description="analog output: y pair opening / stroke")
+    ur_open_wait_s: float = Field(1.0, ge=0, le=60, description="wait for the pins to reach the opening")
+    ur_close_wait_s: float = Field(1.5, ge=0, le=60, description="wait for the squeeze to settle")
+
     @field_validator("grid")
     @classmethod
     def _odd_grid(cls, grid: tuple[int, int, int] | None) -> tuple[int, int, int] | None:
@@ -89,3 +120,7 @@ class Settings(BaseSettings):
     @property
     def resolved_objects_dir(self) -> Path:
         return self.objects_dir if self.objects_dir is not None else self.store / "kb"
+
+    @property
+    def resolved_calibrations_dir(self) -> Path:
+        return self.calibrations_dir if self.calibrations_dir is not None else self.store / "calibrations"

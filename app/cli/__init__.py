@@ -14,7 +14,7 @@ import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 
 from app import __version__  # noqa: E402
-from app.cli import cage, evaluate, learn, predict, segment, serve, shape, validate, viewer  # noqa: E402
+from app.cli import cage, calibrate, evaluate, learn, predict, segment, serve, shape, validate, viewer  # noqa: E402
 from app.cli.common import EXIT_USAGE, Parser  # noqa: E402
 from app.errors import CagenetError  # noqa: E402
 
@@ -25,7 +25,7 @@ def build_parser() -> Parser:
     parser = Parser(prog="cagenet", description=__doc__)
     parser.add_argument("--version", action="version", version=f"cagenet {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
-    for command in (cage, segment, shape, learn, evaluate, serve, predict, viewer, validate):
+    for command in (cage, segment, shape, learn, evaluate, serve, predict, viewer, validate, calibrate):
         command.register(sub)
     return parser
 

@@ -68,7 +68,11 @@ def register(sub: Any) -> None:
     cage.add_argument("--json", action="store_true", help="print the result document as one JSON object")
     cage.add_argument("--plot", metavar="OUT.png", help="write the caging-set picture")
     add_image_options(cage)
-    cage.set_defaults(run=run)
+    # calibration (issue 10): instead of --mm-per-px; None tells an explicit --mm-per-px apart
+    cage.add_argument(
+        "--calibration", metavar="NAME", help="stored calibration (cagenet calibrate), not with --mm-per-px"
+    )
+    cage.set_defaults(run=run, mm_per_px=None)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -82,18 +86,26 @@ def run(args: argparse.Namespace) -> int:
     if plot_target is not None and args.method == "learned":
         raise InvalidInputError("--plot draws the exact caging set: use --method analytic or both")
     source: dict[str, object]
+    if args.calibration is not None:  # calibration: replaces --mm-per-px
+        from app.cli.calibrate import load_calibration
+
+        if args.mm_per_px is not None:
+            raise InvalidInputError("give --calibration or --mm-per-px, not both")
+        source = {"calibration": load_calibration(args, args.calibration)}
+    else:
+        source = {}
     if data.startswith(IMAGE_MAGIC):
         mask = read_bytes(args.mask, DEFAULT_MAX_BYTES) if args.mask else None
-        source = {
+        source |= {
             "image": data,
             "mask": mask,
-            "mm_per_px": args.mm_per_px,
+            "mm_per_px": 1.0 if args.mm_per_px is None else args.mm_per_px,
             "roi": tuple(args.roi) if args.roi else None,
             "polarity": Polarity(args.polarity),
             "grabcut": args.grabcut,
         }
     else:
-        source = {"polygon_mm": shape_points(data, args.shape)}
+        source |= {"polygon_mm": shape_points(data, args.shape)}
     request = CageRequest(
         method=args.method,
         pin_radius_mm=args.pin_radius,
@@ -110,6 +122,10 @@ def run(args: argparse.Namespace) -> int:
         _emit(args, doc, summary=[_learned_line(doc)])
         return 0
     lines = summary_lines(doc)
+    if args.calibration is not None:  # calibration: the poses in the robot base frame
+        from app.cli.calibrate import robot_lines
+
+        lines[-1:-1] = robot_lines(doc)
     if args.method == "both":
         lines.append(_learned_line(doc))
     if plot_target is not None:

@@ -13,6 +13,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
 from app.api.problems import ProblemError, problem_responses
+from app.api.routes.calibrations import request_calibration
 from app.api.schemas import CageFormParams, CageJsonRequest, CageResult
 from app.api.state import ServiceState, service_state
 from app.pipeline import CageOutcome, CageRequest, recompute_exact, run_cage
@@ -50,6 +51,7 @@ CAGE_REQUEST_BODY: dict[str, Any] = {
                     "grabcut": {"type": "boolean", "default": False},
                     "clearance_mm": {"type": "number", "minimum": 0, "maximum": 1000, "default": 2.0},
                     "stroke_mm": {"type": "number", "exclusiveMinimum": 0, "maximum": 10000, "default": 150},
+                    "calibration": {"type": "string", "description": "stored calibration name"},
                 },
             }
         },
@@ -111,6 +113,7 @@ async def _request_from_form(request: Request, state: ServiceState) -> CageReque
     image = files.get("image", files.get("mask"))
     assert image is not None
     s = state.settings
+    calibration = await request_calibration(state, params.calibration, scale_given="mm_per_px" in fields)
     return CageRequest(
         method=params.method,
         image=image,
@@ -126,6 +129,7 @@ async def _request_from_form(request: Request, state: ServiceState) -> CageReque
         clearance_mm=params.clearance_mm,
         stroke_mm=params.stroke_mm,
         model_version=params.model_version,
+        calibration=calibration,
     )
 
 
@@ -154,6 +158,7 @@ async def _request_from_json(request: Request, state: ServiceState) -> CageReque
         clearance_mm=body.clearance_mm,
         stroke_mm=body.stroke_mm,
         model_version=body.model_version,
+        calibration=await request_calibration(state, body.calibration, scale_given=False),
     )
 
 
@@ -162,6 +167,8 @@ def _links(result_id: str, outcome_doc: dict[str, Any]) -> dict[str, str]:
     links = {"self": base, "view": f"{base}/view"}
     if "analytic" in outcome_doc["caging_set"]:
         links["plot"] = f"{base}/plot.png"
+    if "calibration" in outcome_doc:  # calibration: the execution exports
+        links |= {"urscript": f"{base}/urscript", "waypoints": f"{base}/waypoints"}
     return links
 
 
