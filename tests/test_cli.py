@@ -211,3 +211,12 @@ def test_segment_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert len(err) == 1
     assert "region of interest border" in err[0]
     assert main(["segment", str(path), "--mm-per-px", "0"]) == 2
+
+
+def test_cage_verify_physics_reports_the_simulation(capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("pymunk", reason="pymunk (the physics extra) is not installed")
+    argv = ["cage", str(EXAMPLES / "square.json"), "--grid", "41", "41", "90", "--verify", "physics"]
+    assert main([*argv, "--verify-samples", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "physics (contact start, pymunk): suggested starts all end at X0" in out
+    assert "of 5 starts inside the section end at X0" in out

@@ -39,6 +39,9 @@ class _Options(BaseModel):
     model_version: str | None = Field(None, description="model version (default: the default version)")
     clearance_mm: float = Field(2.0, ge=0, le=1000, allow_inf_nan=False)
     stroke_mm: float = Field(150.0, gt=0, le=10_000, allow_inf_nan=False)
+    verify: Literal["none", "physics"] = Field(
+        "none", description="physics: simulate the suggested starts and samples in a rigid-body engine"
+    )
     # calibration (issue 10, docs/calibration.md): replaces mm_per_px; a polygon is then in table mm
     calibration: str | None = Field(None, description="stored calibration: name or name@vNNNN (latest)")
 

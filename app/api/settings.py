@@ -48,6 +48,12 @@ class Settings(BaseSettings):
         description="folder shared by the workers for recent result documents (default: a temporary "
         "folder named after the store, so the workers of one service share it)",
     )
+    verify_samples: int = Field(
+        20, ge=0, le=1000, description="verify=physics: configurations sampled inside (and outside) the set"
+    )
+    verify_time_budget_s: float = Field(
+        5.0, gt=0, le=120, description="verify=physics: the simulations' time budget per request"
+    )
     match_threads: int = Field(
         2,
         ge=1,

@@ -12,6 +12,7 @@ from typing import Any
 from app.cli.common import (
     IMAGE_MAGIC,
     add_image_options,
+    int_at_least,
     non_negative,
     positive_int,
     read_bytes,
@@ -65,6 +66,15 @@ def register(sub: Any) -> None:
         metavar="MM",
         help="the gripper's largest pin-centre separation",
     )
+    cage.add_argument(
+        "--verify",
+        choices=["none", "physics"],
+        default="none",
+        help="physics: squeeze the suggested starts and samples in a rigid-body engine (pymunk)",
+    )
+    cage.add_argument(
+        "--verify-samples", type=int_at_least(0), default=20, metavar="N", help="samples inside and outside"
+    )
     cage.add_argument("--json", action="store_true", help="print the result document as one JSON object")
     cage.add_argument("--plot", metavar="OUT.png", help="write the caging-set picture")
     add_image_options(cage)
@@ -114,6 +124,8 @@ def run(args: argparse.Namespace) -> int:
         clearance_mm=args.clearance,
         stroke_mm=args.stroke,
         model_version=args.model_version,
+        verify=args.verify,
+        verify_samples=args.verify_samples,
         **source,  # type: ignore[arg-type]
     )
     outcome = run_cage(request, _store_predictors(args))
@@ -128,6 +140,9 @@ def run(args: argparse.Namespace) -> int:
         lines[-1:-1] = robot_lines(doc)
     if args.method == "both":
         lines.append(_learned_line(doc))
+    lines += [f"warning: {w}" for w in doc.get("warnings", [])]
+    if "verification" in doc:
+        lines.append(_verification_line(doc["verification"]))
     if plot_target is not None:
         from app.plotting import save_caging_plot
 
@@ -136,6 +151,19 @@ def run(args: argparse.Namespace) -> int:
         lines.append(f"plot written to {plot_target}")
     _emit(args, doc, lines)
     return 0
+
+
+def _verification_line(v: dict[str, Any]) -> str:
+    def pct(rate: float | None) -> str:
+        return "-" if rate is None else f"{100 * rate:.0f} %"
+
+    starts = "all end at X0" if v["starts_ok"] else "NOT all end at X0"
+    return (
+        f"physics ({v['mode']} start, pymunk): suggested starts {starts}; "
+        f"{pct(v['inside_x0_rate'])} of {v['n_inside']} starts inside the section end at X0, "
+        f"{pct(v['outside_not_x0_rate'])} of {v['n_outside']} outside do not; {v['time_s']:.2f} s"
+        + (" (time budget ran out)" if v.get("truncated") else "")
+    )
 
 
 def _store_predictors(args: argparse.Namespace) -> Any:

@@ -234,3 +234,19 @@ def test_no_model_is_503_but_analytic_still_works(tmp_path: Path) -> None:
     body = assert_problem(r, 503, "no-model")
     assert "no default version" in body["detail"] and r.headers["retry-after"]
     assert client.post("/v1/cages", json={"polygon_mm": RECTANGLE, "method": "analytic"}).status_code == 200
+
+
+def test_physics_verification_on_request(client: TestClient) -> None:
+    pytest.importorskip("pymunk", reason="pymunk (the physics extra) is not installed")
+    body = {"polygon_mm": RECTANGLE, "method": "analytic", "verify": "physics"}
+    doc = client.post("/v1/cages", json=body).json()
+    v = doc["verification"]
+    assert v["engine"] == "pymunk" and v["starts_ok"] is True
+    assert v["n_inside"] == v["n_outside"] == 20 and v["inside_x0_rate"] >= 0.95
+    assert doc["timings_ms"]["verify"] > 0 and doc["request"]["verify"] == "physics"
+    assert doc["caging_set"]["analytic"]["trust"]["trusted"] is True
+    plain = client.post("/v1/cages", json={"polygon_mm": RECTANGLE, "method": "analytic"}).json()
+    assert "verification" not in plain
+    r = client.post("/v1/cages", json={**body, "method": "learned"})
+    assert_problem(r, 422, "invalid-input")
+    assert_problem(client.post("/v1/cages", json={**body, "verify": "maybe"}), 422, "validation")

@@ -52,6 +52,7 @@ CAGE_REQUEST_BODY: dict[str, Any] = {
                     "clearance_mm": {"type": "number", "minimum": 0, "maximum": 1000, "default": 2.0},
                     "stroke_mm": {"type": "number", "exclusiveMinimum": 0, "maximum": 10000, "default": 150},
                     "calibration": {"type": "string", "description": "stored calibration name"},
+                    "verify": {"type": "string", "enum": ["none", "physics"], "default": "none"},
                 },
             }
         },
@@ -129,6 +130,9 @@ async def _request_from_form(request: Request, state: ServiceState) -> CageReque
         clearance_mm=params.clearance_mm,
         stroke_mm=params.stroke_mm,
         model_version=params.model_version,
+        verify=params.verify,
+        verify_samples=state.settings.verify_samples,
+        verify_time_budget_s=state.settings.verify_time_budget_s,
         calibration=calibration,
     )
 
@@ -158,6 +162,9 @@ async def _request_from_json(request: Request, state: ServiceState) -> CageReque
         clearance_mm=body.clearance_mm,
         stroke_mm=body.stroke_mm,
         model_version=body.model_version,
+        verify=body.verify,
+        verify_samples=state.settings.verify_samples,
+        verify_time_budget_s=state.settings.verify_time_budget_s,
         calibration=await request_calibration(state, body.calibration, scale_given=False),
     )
 
