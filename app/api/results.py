@@ -1,6 +1,8 @@
 """Recent results: the last few full outcomes in this process's memory (with the objects a plot or a
-3-D view needs: the g landscape alone is ~10 MB), the documents of many more in memory and in a
-folder the workers share, so any worker answers GET /v1/cages/{id}."""
+3-D view needs: the g landscape alone is ~10 MB), and the documents of many more in a folder the
+workers share, so any worker answers GET /v1/cages/{id}. Documents are not also kept in memory
+beyond the full outcomes: as Python objects one takes about half a megabyte, and reading one back
+from the folder costs about a millisecond."""
 
 from __future__ import annotations
 
@@ -25,6 +27,8 @@ class ResultCache:
     def __init__(self, capacity: int, folder: Path | None, outcomes: int = 4) -> None:
         self.capacity = capacity
         self.outcomes = min(outcomes, capacity)
+        # without a folder, memory is the only place documents can live
+        self._doc_capacity = self.outcomes if folder is not None else capacity
         self.folder = folder
         self._full: OrderedDict[str, CageOutcome] = OrderedDict()
         self._docs: OrderedDict[str, dict[str, Any]] = OrderedDict()
@@ -34,6 +38,7 @@ class ResultCache:
             folder.mkdir(parents=True, exist_ok=True)
 
     def __len__(self) -> int:
+        """Results held in this process's memory."""
         return len(self._docs)
 
     def put(self, result_id: str, outcome: CageOutcome) -> None:
@@ -42,7 +47,7 @@ class ResultCache:
             self._docs[result_id] = outcome.document
             while len(self._full) > self.outcomes:
                 self._full.popitem(last=False)
-            while len(self._docs) > self.capacity:
+            while len(self._docs) > self._doc_capacity:
                 self._docs.popitem(last=False)
         if self.folder is not None:
             data = json.dumps(outcome.document, allow_nan=False).encode()

@@ -103,10 +103,12 @@ def test_results_are_bounded(make_client: MakeClient, tmp_path: Path) -> None:
         for _ in range(4)
     ]
     results = client.app.state.cagenet.results  # type: ignore[attr-defined]
-    assert len(results) == 3, "documents of the last recent_results"
+    assert len(results) == 1, "in memory: the last recent_outcomes only"
     assert [results.outcome(i) is not None for i in ids] == [False, False, False, True], (
         "the g landscape (~10 MB) of the last recent_outcomes only"
     )
+    # on disk: the last recent_results documents (pruned in batches, so at least those)
+    assert all(client.get(f"/v1/cages/{i}").status_code == 200 for i in ids[1:])
     # an older result is still served and plotted (recomputed from its document)
     assert client.get(f"/v1/cages/{ids[1]}").status_code == 200
     assert client.get(f"/v1/cages/{ids[1]}/plot.png").content.startswith(b"\x89PNG")
