@@ -10,7 +10,8 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     NUMBA_CACHE_DIR=/tmp/numba-cache \
     CAGENET_STORE=/srv/cagenet/model_store \
     CAGENET_HOST=0.0.0.0 \
-    CAGENET_PORT=8000
+    CAGENET_PORT=8000 \
+    MALLOC_ARENA_MAX=2
 
 WORKDIR /srv/cagenet
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -220,3 +221,23 @@ def test_cage_verify_physics_reports_the_simulation(capsys: pytest.CaptureFixtur
     out = capsys.readouterr().out
     assert "physics (contact start, pymunk): suggested starts all end at X0" in out
     assert "of 5 starts inside the section end at X0" in out
+
+
+def test_serve_passes_its_settings_and_a_bounded_malloc_to_the_workers(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    import shutil
+
+    import uvicorn
+
+    store = tmp_path / "model_store"
+    shutil.copytree(EXAMPLES.parents[1] / "model_store", store)
+    seen: dict[str, object] = {}
+    # serve writes these for its workers: recorded now, so the test leaves the environment as it found it
+    for variable in ("MALLOC_ARENA_MAX", "CAGENET_STORE", "CAGENET_WORKERS", "CAGENET_PORT", "CAGENET_HOST"):
+        monkeypatch.delenv(variable, raising=False)
+    monkeypatch.setattr(uvicorn, "run", lambda app, **kw: seen.update(kw, app=app))
+    assert main(["serve", "--port", "0", "--workers", "2", "--store", str(store)]) == 0
+    assert seen["app"] == "app.api:create_app" and seen["factory"] is True and seen["workers"] == 2
+    assert os.environ["CAGENET_STORE"] == str(store) and os.environ["CAGENET_WORKERS"] == "2"
+    assert os.environ["MALLOC_ARENA_MAX"] == "2", "thread arenas would bloat each worker's RSS"

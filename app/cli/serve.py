@@ -55,6 +55,10 @@ def run(args: argparse.Namespace) -> int:
 
     from app.api.settings import Settings
 
+    # glibc gives each of the thread pool's threads its own malloc arena, so a burst of concurrent
+    # requests leaves a worker's RSS hundreds of MB above what it uses; two arenas keep it near its
+    # working set. Worker processes read it at start (the serving process itself started already).
+    os.environ.setdefault("MALLOC_ARENA_MAX", "2")
     # The flags become the settings' variables so that every worker process reads the same ones.
     for flag, variable in (("host", "HOST"), ("port", "PORT"), ("workers", "WORKERS"), ("store", "STORE")):
         value = getattr(args, flag)
