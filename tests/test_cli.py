@@ -241,3 +241,21 @@ def test_serve_passes_its_settings_and_a_bounded_malloc_to_the_workers(
     assert seen["app"] == "app.api:create_app" and seen["factory"] is True and seen["workers"] == 2
     assert os.environ["CAGENET_STORE"] == str(store) and os.environ["CAGENET_WORKERS"] == "2"
     assert os.environ["MALLOC_ARENA_MAX"] == "2", "thread arenas would bloat each worker's RSS"
+
+
+def test_serve_refuses_a_busy_port_in_one_line(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import socket
+
+    for variable in ("MALLOC_ARENA_MAX", "CAGENET_STORE", "CAGENET_WORKERS", "CAGENET_PORT", "CAGENET_HOST"):
+        monkeypatch.delenv(variable, raising=False)
+    (tmp_path / "store" / "versions").mkdir(parents=True)
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        assert main(["serve", "--port", str(port), "--store", str(tmp_path / "store")]) == 2
+    err = capsys.readouterr().err.strip()
+    hint = "pick another with --port (or CAGENET_PORT)"
+    assert err == f"cagenet: error: service port {port} on 127.0.0.1 is in use: {hint}"

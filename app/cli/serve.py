@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import errno
 import os
 import signal
-import socket
 import sys
 from typing import Any
 
 from app.cli.common import int_at_least
 from app.errors import InvalidInputError
+from app.ports import check_port_free
 
 
 def register(sub: Any) -> None:
@@ -32,21 +31,6 @@ def register(sub: Any) -> None:
         "default 127.0.0.1:8080); needs --workers 1",
     )
     serve.set_defaults(run=run)
-
-
-def _check_port_free(host: str, port: int) -> None:
-    # uvicorn logs a busy port and exits 1 after the workers started; say it plainly instead
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    with socket.socket(family, socket.SOCK_STREAM) as probe:
-        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            probe.bind((host, port))
-        except OSError as error:
-            if error.errno == errno.EADDRINUSE:
-                raise InvalidInputError(
-                    f"port {port} on {host} is in use: pick another with --port"
-                ) from None
-            raise InvalidInputError(f"cannot bind {host}:{port}: {error.strerror}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,7 +57,9 @@ def run(args: argparse.Namespace) -> int:
     if not (settings.store / "versions").is_dir():
         raise InvalidInputError(f"no model store at {settings.store}: pass --store or set CAGENET_STORE")
     if settings.port != 0:
-        _check_port_free(settings.host, settings.port)
+        check_port_free(
+            settings.host, settings.port, what="service", hint="pick another with --port (or CAGENET_PORT)"
+        )
     viewer = _start_viewer(settings) if getattr(args, "viewer", False) else None
     if viewer is not None:
         # uvicorn re-raises the signal that stopped it once it is done, under the handlers it found:

@@ -10,11 +10,9 @@ basin, the landscape and the animation (the same computation, so the same result
 
 from __future__ import annotations
 
-import errno
 import json
 import logging
 import math
-import socket
 import threading
 import time
 import uuid
@@ -28,6 +26,8 @@ import viser
 
 from app.errors import CagenetError, InvalidInputError, StoreError
 from app.pipeline import CageOutcome, CageRequest, Method, PredictorSource, run_cage
+from app.ports import PortInUseError
+from app.ports import check_port_free as _check_port_free
 from app.viewer.model import DEFAULT_OBJECT_HEIGHT_MM, view_model
 from app.viewer.scene import SQUEEZE_FPS, Scene, build_scene
 from app.viewer.static import outcome_from_document, quiet_stdout
@@ -44,25 +44,9 @@ GUI_PANEL_FRACTION = 0.3
 _IMAGE_MAGIC = (b"\x89PNG", b"\xff\xd8\xff", b"BM", b"II*\x00", b"MM\x00*", b"GIF87a", b"GIF89a")
 
 
-class PortInUseError(InvalidInputError):
-    """The viewer's port is taken: say so rather than move to another one."""
-
-
 def check_port_free(host: str, port: int) -> None:
-    """Raise PortInUseError when ``host:port`` cannot be bound (viser itself would silently take the
-    next free port, and a robot cell's bookmark would then show nothing)."""
-    family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    with socket.socket(family, socket.SOCK_STREAM) as probe:
-        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            probe.bind((host, port))
-        except OSError as error:
-            if error.errno == errno.EADDRINUSE:
-                raise PortInUseError(
-                    f"viewer port {port} on {host} is in use: pick another with --port "
-                    "(or CAGENET_VIEWER_PORT)"
-                ) from None
-            raise PortInUseError(f"cannot bind the viewer to {host}:{port}: {error.strerror}") from None
+    """Raise PortInUseError when the viewer's ``host:port`` cannot be bound."""
+    _check_port_free(host, port, what="viewer", hint="pick another with --port (or CAGENET_VIEWER_PORT)")
 
 
 @dataclass
