@@ -9,6 +9,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 from enum import Enum
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -111,6 +112,63 @@ def _jpeg_dimensions(data: bytes) -> tuple[int, int]:
             break
         i += 2 + length
     raise ImageDecodeError("truncated or corrupt JPEG: no frame header")
+
+
+def jpeg_orientation(data: bytes) -> int:
+    """The EXIF orientation (1-8) of a JPEG, 1 when it has none or it cannot be read.
+
+    Phones store a rotated photo as the sensor saw it plus this tag; browsers show it turned, OpenCV
+    (with IMREAD_UNCHANGED) does not. Only the APP1 Exif segments before the frame header are read.
+    """
+    i, n = 2, len(data)
+    while i + 4 <= n and data[i] == 0xFF:
+        marker = data[i + 1]
+        if marker == 0xFF:
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        if (0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC)) or length < 2:
+            return 1
+        segment = data[i + 4 : i + 2 + length]
+        if marker == 0xE1 and segment.startswith(b"Exif\x00\x00"):
+            return _tiff_orientation(segment[6:])
+        i += 2 + length
+    return 1
+
+
+def _tiff_orientation(tiff: bytes) -> int:
+    if len(tiff) < 8 or tiff[:2] not in (b"II", b"MM"):
+        return 1
+    order = "<" if tiff[:2] == b"II" else ">"
+    (ifd,) = struct.unpack(order + "I", tiff[4:8])
+    if ifd + 2 > len(tiff):
+        return 1
+    (count,) = struct.unpack(order + "H", tiff[ifd : ifd + 2])
+    for k in range(count):
+        entry = ifd + 2 + 12 * k
+        if entry + 12 > len(tiff):
+            return 1
+        tag, kind = struct.unpack(order + "HH", tiff[entry : entry + 4])
+        if tag == 0x0112 and kind == 3:  # Orientation, SHORT
+            (value,) = struct.unpack(order + "H", tiff[entry + 8 : entry + 10])
+            return value if 1 <= value <= 8 else 1
+    return 1
+
+
+def _oriented(image: NDArray[Any], orientation: int) -> NDArray[Any]:
+    """``image`` as EXIF ``orientation`` says it is to be shown (TIFF 6.0 tag 274)."""
+    if orientation in (5, 6, 7, 8):
+        image = np.swapaxes(image, 0, 1)  # transpose: rows become columns
+        # after the transpose: 5 = as is, 6 = mirror columns, 7 = rotate 180, 8 = mirror rows
+        flips = {5: (), 6: (1,), 7: (0, 1), 8: (0,)}[orientation]
+    else:
+        flips = {1: (), 2: (1,), 3: (0, 1), 4: (0,)}[orientation]
+    for axis in flips:
+        image = np.flip(image, axis=axis)
+    return np.ascontiguousarray(image)
 
 
 def _bmp_dimensions(data: bytes) -> tuple[int, int]:
@@ -268,6 +326,8 @@ def decode_image(
             f"corrupt {fmt.value.upper()}: header says {width} x {height}, "
             f"data is {raw.shape[1]} x {raw.shape[0]}"
         )
+    if fmt is ImageFormat.JPEG and (orientation := jpeg_orientation(data)) != 1:
+        raw = _oriented(raw, orientation)  # the photo as a person (and a browser) sees it
     bit_depth = 8 * raw.dtype.itemsize
     if raw.dtype == np.uint16:
         raw = ((raw.astype(np.uint32) + 128) // 257).astype(np.uint8)

@@ -827,3 +827,37 @@ def test_photo_decodes_to_its_true_size(relative: str) -> None:
         assert image.format.value == listed[2].lower()
     if image.bit_depth == 8:
         np.testing.assert_array_equal(image.rgb, cv2.cvtColor(reference, cv2.COLOR_BGR2RGB))
+
+
+@pytest.mark.parametrize("orientation", range(1, 9))
+def test_jpeg_exif_orientation_is_applied_as_a_browser_shows_it(orientation: int) -> None:
+    """Phones store rotated photos with an EXIF orientation; the silhouette must be the one a person
+    sees (and a browser draws), or pins drawn over the photo land elsewhere. Pillow's exif_transpose
+    is the reference for what each of the eight values means."""
+    import io
+
+    from PIL import Image, ImageOps
+
+    from app.core.vision.decode import jpeg_orientation
+
+    h, w = 48, 80
+    stored = np.zeros((h, w, 3), np.uint8)
+    stored[5:20, 10:30] = (250, 30, 30)  # an asymmetric mark: every flip and turn moves it
+    stored[30:44, 60:75] = (30, 30, 250)
+    exif = Image.Exif()
+    exif[0x0112] = orientation
+    buf = io.BytesIO()
+    Image.fromarray(stored).save(buf, format="JPEG", quality=95, exif=exif.tobytes())
+    data = buf.getvalue()
+    assert jpeg_orientation(data) == orientation
+    expected = np.asarray(ImageOps.exif_transpose(Image.open(io.BytesIO(data))).convert("RGB"))
+    decoded = decode_image(data).rgb
+    assert decoded.shape == expected.shape
+    assert np.abs(decoded.astype(int) - expected.astype(int)).mean() < 2.0
+
+
+def test_orientation_of_a_jpeg_without_exif_is_normal() -> None:
+    from app.core.vision.decode import jpeg_orientation
+
+    ok, buf = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
+    assert ok and jpeg_orientation(bytes(buf)) == 1
