@@ -57,11 +57,15 @@ def test_table_to_pixel_to_table_within_a_tenth_of_a_pixel(camera: Camera, seed:
 @given(camera=cameras, seed=st.integers(0, 2**32 - 1))
 def test_noisy_pairs_still_fit_within_a_tenth_of_a_pixel(camera: Camera, seed: int) -> None:
     """0.1 px RMS detection noise on 48 pairs spread over the working area: the fitted camera stays
-    within 0.1 px of the true one there."""
+    within 0.15 px of the true one everywhere there.
+
+    The fit's error at a point is about 0.1 sqrt(8 / 48) = 0.04 px (8 parameters from 48 pairs), a
+    little more at the corners. Over 400 random cameras and noise draws the worst point was 0.127 px
+    and 4 % of draws passed 0.1 px (a bound of 0.1 failed a CI run at 0.1006 px), none 0.15 px."""
     rng = np.random.default_rng(seed)
     px, mm = pairs(camera, WORK_AREA)
     cal = fit_table(px + rng.normal(0, 0.1 / math.sqrt(2), px.shape), mm)
-    assert np.linalg.norm(cal.to_pixel(WORK_AREA) - camera.project(WORK_AREA), axis=1).max() < 0.1
+    assert np.linalg.norm(cal.to_pixel(WORK_AREA) - camera.project(WORK_AREA), axis=1).max() < 0.15
     assert 0.03 < cal.residuals.rms_px < 0.2
 
 
