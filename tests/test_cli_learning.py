@@ -74,3 +74,16 @@ def test_unknown_version_and_missing_store_are_one_line_errors(
     assert main(["cage", shape, "--method", "learned", "--store", str(tmp_path / "empty")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "default" in err[0]
+
+
+def test_train_eval_and_the_api_offer_the_same_hyperparameters() -> None:
+    from app.api.schemas import Hyperparameters
+    from app.cli import build_parser
+    from app.training import HYPERPARAMETER_NAMES, hyperparameters
+
+    assert set(Hyperparameters.model_fields) == set(HYPERPARAMETER_NAMES)
+    for command in ("train", "eval"):
+        args = build_parser().parse_args([command, "--latent-k", "3", "--gamma", "8"])
+        hp, zs = hyperparameters(args)
+        assert (hp.latent_k, zs.gamma) == (3, 8.0)
+        assert {name for name in HYPERPARAMETER_NAMES if hasattr(args, name)} == set(HYPERPARAMETER_NAMES)

@@ -12,11 +12,11 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from app.cli.common import int_at_least, load_outline, non_negative, positive, positive_int
+from app.cli.common import int_at_least, load_outline, positive, positive_int
+from app.cli.learn import add_hyperparameter_options
 from app.errors import InvalidInputError
 
 # The library's names, repeated so that `cagenet --help` does not load it (a test keeps them equal).
@@ -71,14 +71,7 @@ def register(sub: Any) -> None:
         metavar="METHOD",
         help=f"rows, any of {', '.join(ALL_METHODS)} (default: all; the curve leaves out encoding)",
     )
-    g = p.add_argument_group("hyperparameters (default: the library's)")
-    g.add_argument("--latent-k", type=int_at_least(1), default=None, metavar="K", help="basis size")
-    g.add_argument("--mu", type=non_negative, default=None, help="L1 weight on the codes S")
-    g.add_argument("--lam", type=non_negative, default=None, help="Frobenius weight on the basis L")
-    g.add_argument("--bandwidth-factor", type=positive, default=None, metavar="F", help="kernel width")
-    g.add_argument("--design", choices=["constant", "linear", "quadratic"], default=None)
-    g.add_argument("--d-thd", type=positive, default=None, metavar="D", help="similarity threshold")
-    g.add_argument("--gamma", type=positive, default=None, help="similarity weight exponent")
+    add_hyperparameter_options(p)
     p.add_argument(
         "--no-starts", action="store_true", help="skip the squeeze check of the suggested starts (faster)"
     )
@@ -216,9 +209,8 @@ def _protocol_doc(report: Any) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.core.learning import MTKRHyperparameters
-    from app.core.learning.zero_shot import ZeroShotSettings
     from app.knowledge import build_knowledge_base, default_cache_dir
+    from app.training import hyperparameters
     from app.training.evaluation import Evaluator, mpeg7_knowledge_base
 
     started = time.perf_counter()
@@ -227,18 +219,7 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError("protocol novel needs a test set: --novel builtin or --novel DIR")
     mpeg7_dir = _mpeg7_dir(args, protocols)
     _novel_folder(args)
-    hp = replace(
-        MTKRHyperparameters(),
-        **{
-            name: getattr(args, name)
-            for name in ("latent_k", "mu", "lam", "bandwidth_factor", "design")
-            if getattr(args, name) is not None
-        },
-    )
-    zs = replace(
-        ZeroShotSettings(),
-        **{name: getattr(args, name) for name in ("d_thd", "gamma") if getattr(args, name) is not None},
-    )
+    hp, zs = hyperparameters(args)
     curve = {
         name: getattr(args, f"curve_{name}")
         for name in ("sizes", "seeds", "holdout")

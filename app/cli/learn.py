@@ -18,14 +18,7 @@ def register(sub: Any) -> None:
         "--kb", default="paper", metavar="paper|extended|DIR", help="knowledge base (default: paper)"
     )
     _add_store_option(train)
-    g = train.add_argument_group("hyperparameters (default: the library's)")
-    g.add_argument("--latent-k", type=int_at_least(1), default=None, metavar="K", help="basis size")
-    g.add_argument("--mu", type=non_negative, default=None, help="L1 weight on the codes S")
-    g.add_argument("--lam", type=non_negative, default=None, help="Frobenius weight on the basis L")
-    g.add_argument("--bandwidth-factor", type=positive, default=None, metavar="F", help="kernel width")
-    g.add_argument("--design", choices=["constant", "linear", "quadratic"], default=None)
-    g.add_argument("--d-thd", type=positive, default=None, metavar="D", help="similarity threshold")
-    g.add_argument("--gamma", type=positive, default=None, help="similarity weight exponent")
+    add_hyperparameter_options(train)
     train.add_argument("--workers", type=int_at_least(1), default=None, metavar="N", help="label processes")
     train.add_argument(
         "--created-at",
@@ -42,6 +35,18 @@ def register(sub: Any) -> None:
     models.set_defaults(run=run_models)
 
 
+def add_hyperparameter_options(p: argparse.ArgumentParser) -> None:
+    """The flags of app.training.HYPERPARAMETER_NAMES (read back with app.training.hyperparameters)."""
+    g = p.add_argument_group("hyperparameters (default: the library's)")
+    g.add_argument("--latent-k", type=int_at_least(1), default=None, metavar="K", help="basis size")
+    g.add_argument("--mu", type=non_negative, default=None, help="L1 weight on the codes S")
+    g.add_argument("--lam", type=non_negative, default=None, help="Frobenius weight on the basis L")
+    g.add_argument("--bandwidth-factor", type=positive, default=None, metavar="F", help="kernel width")
+    g.add_argument("--design", choices=["constant", "linear", "quadratic"], default=None)
+    g.add_argument("--d-thd", type=positive, default=None, metavar="D", help="similarity threshold")
+    g.add_argument("--gamma", type=positive, default=None, help="similarity weight exponent")
+
+
 def _add_store_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--store", default=None, metavar="PATH", help="model store (default: $CAGENET_STORE or ./model_store)"
@@ -56,23 +61,11 @@ def store_from(args: argparse.Namespace) -> Any:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from dataclasses import replace
 
-    from app.core.learning import MTKRHyperparameters
-    from app.core.learning.zero_shot import ZeroShotSettings
     from app.knowledge import build_knowledge_base
-    from app.training import train_model
+    from app.training import hyperparameters, train_model
 
-    hp_overrides = {
-        name: getattr(args, name)
-        for name in ("latent_k", "mu", "lam", "bandwidth_factor", "design")
-        if getattr(args, name) is not None
-    }
-    zs_overrides = {
-        name: getattr(args, name) for name in ("d_thd", "gamma") if getattr(args, name) is not None
-    }
-    hp = replace(MTKRHyperparameters(), **hp_overrides)
-    zs = replace(ZeroShotSettings(), **zs_overrides)
+    hp, zs = hyperparameters(args)
     store = store_from(args)
     started = time.perf_counter()
     kb = build_knowledge_base(args.kb, workers=args.workers)

@@ -24,7 +24,32 @@ from app.errors import InvalidInputError
 from app.knowledge import KnowledgeBase
 from app.store import ModelStore, ModelVersion
 
-__all__ = ["StoredPredictor", "default_store_path", "load_predictor", "train_model"]
+__all__ = [
+    "HYPERPARAMETER_NAMES",
+    "StoredPredictor",
+    "default_store_path",
+    "hyperparameters",
+    "load_predictor",
+    "train_model",
+]
+
+#: The MTKR and zero-shot settings a user may set when training (CLI flags, the API's body).
+MTKR_NAMES = ("latent_k", "mu", "lam", "bandwidth_factor", "design")
+ZERO_SHOT_NAMES = ("d_thd", "gamma")
+HYPERPARAMETER_NAMES = MTKR_NAMES + ZERO_SHOT_NAMES
+
+
+def hyperparameters(source: object) -> tuple[MTKRHyperparameters, ZeroShotSettings]:
+    """The library's defaults with every attribute of ``source`` named in HYPERPARAMETER_NAMES that is
+    not None (parsed CLI arguments, a request body) put in their place."""
+    given = {
+        name: getattr(source, name) for name in HYPERPARAMETER_NAMES if getattr(source, name) is not None
+    }
+    return (
+        replace(MTKRHyperparameters(), **{k: v for k, v in given.items() if k in MTKR_NAMES}),
+        replace(ZeroShotSettings(), **{k: v for k, v in given.items() if k in ZERO_SHOT_NAMES}),
+    )
+
 
 MODEL_KIND = "cagenet-mtkr"
 

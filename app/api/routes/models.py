@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 from fastapi import APIRouter, Depends, Request, Response
@@ -64,24 +63,11 @@ def get_model(version: str, request: Request) -> dict[str, Any]:
 
 
 def _train(state: ServiceState, body: TrainRequest) -> str:
-    from app.core.learning import MTKRHyperparameters
-    from app.core.learning.zero_shot import ZeroShotSettings
     from app.knowledge import build_knowledge_base
     from app.knowledge.base import KnowledgeBase, knowledge_base_from_folder
-    from app.training import train_model
+    from app.training import hyperparameters, train_model
 
-    hp = body.hyperparameters
-    mtkr = replace(
-        MTKRHyperparameters(),
-        **{
-            k: getattr(hp, k)
-            for k in ("latent_k", "mu", "lam", "bandwidth_factor", "design")
-            if getattr(hp, k) is not None
-        },
-    )
-    zero_shot = replace(
-        ZeroShotSettings(), **{k: getattr(hp, k) for k in ("d_thd", "gamma") if getattr(hp, k) is not None}
-    )
+    mtkr, zero_shot = hyperparameters(body.hyperparameters)
     cache = state.settings.label_cache
     workers = state.settings.label_workers
     kb = build_knowledge_base(body.knowledge_base, cache_dir=cache, workers=workers, progress=False)
