@@ -24,20 +24,9 @@ import pytest
 
 from app.pipeline import CageOutcome
 from app.viewer.scene import PIN_COLOUR
+from tests.browser import CHROMIUM, CHROMIUM_ARGS, WEBGL_ARGS
 from tests.viewer.conftest import L_CONNECTOR, REPO, port_is_free
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
 START_TIMEOUT_S = 40.0
 RENDER_TIMEOUT_S = 30.0
 MIN_PIN_PIXELS = 40
@@ -54,7 +43,7 @@ def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
         context = playwright.chromium.launch_persistent_context(
             str(tmp_path_factory.mktemp("chromium-profile")),  # a fresh profile
             executable_path=str(CHROMIUM),
-            args=CHROMIUM_ARGS,
+            args=[*CHROMIUM_ARGS, *WEBGL_ARGS],
             headless=True,
             viewport=VIEWPORT,
         )

@@ -25,7 +25,8 @@ import httpx
 import numpy as np
 import pytest
 
-CHROMIUM = Path("/usr/bin/chromium")
+from tests.browser import CHROMIUM, CHROMIUM_ARGS
+
 if not CHROMIUM.is_file():
     pytest.skip(
         f"the web page's test drives Debian's Chromium and {CHROMIUM} is missing", allow_module_level=True
@@ -45,15 +46,6 @@ except ImportError:
 REPO = Path(__file__).resolve().parents[2]
 HORSE = REPO.parent / "shared" / "data" / "skimage" / "horse.png"
 MUG = REPO / "app" / "examples" / "mug_top.json"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 VIEWPORT: ViewportSize = {"width": 1280, "height": 800}
 READY_SECONDS = 60.0
 VIEWER_URL = "http://127.0.0.1:9/live-viewer"  # only linked, never opened
