@@ -29,7 +29,6 @@ import argparse
 import asyncio
 import math
 import os
-import platform
 import shutil
 import signal
 import socket
@@ -46,6 +45,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+import tables  # noqa: E402  (bench/tables.py: run as a script, bench/ is on sys.path)
 
 from app.client import AsyncCagenetClient, CagenetClient, CagenetClientError, Method  # noqa: E402
 
@@ -306,24 +307,12 @@ def run(
 
 
 def machine_line() -> str:
-    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    load_avg = " / ".join(f"{v:.1f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
     import httpx
     import uvicorn
 
-    return (
-        f"machine: {platform.machine()}, {os.cpu_count()} CPUs ({affinity} usable), load average "
-        f"{load_avg}, Python {platform.python_version()}, uvicorn {uvicorn.__version__}, httpx "
-        f"{httpx.__version__}, OPENBLAS_NUM_THREADS=1 in the server"
+    return tables.machine_line(
+        f"uvicorn {uvicorn.__version__}", f"httpx {httpx.__version__}", "OPENBLAS_NUM_THREADS=1 in the server"
     )
-
-
-def print_table(columns: list[str], rows: list[list[str]]) -> None:
-    print("| " + " | ".join(columns) + " |")
-    print("|" + "---|" * len(columns))
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
-    print()
 
 
 def _ms(v: float) -> str:
@@ -353,7 +342,7 @@ def report(cells: list[Cell], memory: list[Memory], rss_target: int) -> None:
                 f"{c.throughput:.1f}",
             ]
         )
-    print_table(
+    tables.print_table(
         ["workers", "method", "concurrency", "answers", "errors", "p50", "p90", "p99", "server p50", "req/s"],
         rows,
     )
@@ -390,7 +379,7 @@ def report(cells: list[Cell], memory: list[Memory], rss_target: int) -> None:
                 "" if base is None or m is base else f"{m.total_mb - base.total_mb:+.1f}",
             ]
         )
-    print_table(
+    tables.print_table(
         ["workers", "after", "requests", "processes", "RSS total", "largest worker", "vs after 100"], rows
     )
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -34,6 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # tests.twins lives in the tests package, which is not installed: reach it from the checkout
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+import tables  # noqa: E402  (bench/tables.py: run as a script, bench/ is on sys.path)
 
 from app.core.caging import CagingResult, caging_set  # noqa: E402
 
@@ -99,14 +100,13 @@ def load_shape(name: str) -> FloatArray:
 
 def machine_line() -> str:
     coretype = os.environ.get("OPENBLAS_CORETYPE")
-    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return (
-        f"machine: {platform.machine()}, {os.cpu_count()} CPUs ({affinity} usable), "
-        f"Python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}, "
+    return tables.machine_line(
+        f"numpy {np.__version__}",
+        f"numba {numba.__version__}",
         f"numba threads {numba.get_num_threads()} "
-        f"(threading layer setting {getattr(numba.config, 'THREADING_LAYER', '?')}), "
+        f"(threading layer setting {getattr(numba.config, 'THREADING_LAYER', '?')})",
         f"OPENBLAS_CORETYPE={coretype if coretype is not None else '(unset)'} "
-        "(may be set by the environment; left unchanged)"
+        "(may be set by the environment; left unchanged)",
     )
 
 
@@ -166,14 +166,6 @@ def compare_with_twin(
     )
 
 
-def print_table(columns: list[str], rows: list[list[str]]) -> None:
-    print("| " + " | ".join(columns) + " |")
-    print("|" + "---|" * len(columns))
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
-    print()
-
-
 def print_timings(rows: list[TimingRow]) -> None:
     print("## Analytic caging set: median wall time per call (ms)\n")
     columns = ["shape", "grid", "cells", "status", "repeats", *STAGES, "min total", "Mcells/s"]
@@ -194,7 +186,7 @@ def print_timings(rows: list[TimingRow]) -> None:
                 f"{rate:.1f}",
             ]
         )
-    print_table(columns, table)
+    tables.print_table(columns, table)
     at_target = [r.median_ms["total"] for r in rows if r.grid == TARGET_GRID]
     if at_target:
         print(
@@ -237,7 +229,7 @@ def print_reference(rows: list[ReferenceRow]) -> None:
                 str(r.inf_mismatches),
             ]
         )
-    print_table(columns, table)
+    tables.print_table(columns, table)
     print(
         "twin / landscape: the twin's per-cell cost over the compiled landscape stage's; twin / pipeline: "
         "over the whole caging_set call (landscape, minima, floods, families, section), per cell. "
@@ -351,7 +343,7 @@ def print_memory(rows: list[MemoryRow]) -> None:
                 ("yes" if max(peak(row), row.maxrss_kib) < MEMORY_BAR_KIB else "NO") if n else "-",
             ]
         )
-    print_table(columns, table)
+    tables.print_table(columns, table)
     print(
         "Each grid row is one process: imports, the tiny warm-up, then one caging_set call. VmHWM is the "
         "peak of the child's own address space. ru_maxrss (RUSAGE_SELF) is read too, but on Linux it "

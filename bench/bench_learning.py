@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import sys
 import time
@@ -45,6 +44,7 @@ if str(BENCH) not in sys.path:
 
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
+import tables  # noqa: E402  (bench/tables.py: run as a script, bench/ is on sys.path)
 from mtkr_reference import reference_fit  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
@@ -200,22 +200,10 @@ def _duration(ms: float, large: bool) -> str:
 
 
 def machine_line() -> str:
-    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     threads = os.environ.get("OPENBLAS_NUM_THREADS", "(unset)")
-    load = " / ".join(f"{v:.1f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
-    return (
-        f"machine: {platform.machine()}, {os.cpu_count()} CPUs ({affinity} usable), load average {load}, "
-        f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
-        f"OPENBLAS_NUM_THREADS={threads}"
+    return tables.machine_line(
+        f"numpy {np.__version__}", f"scipy {scipy.__version__}", f"OPENBLAS_NUM_THREADS={threads}"
     )
-
-
-def print_table(columns: list[str], rows: list[list[str]]) -> None:
-    print("| " + " | ".join(columns) + " |")
-    print("|" + "---|" * len(columns))
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
-    print()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -307,7 +295,7 @@ def main(argv: list[str] | None = None) -> None:
                 else f"{'yes' if r.median_ms <= bar else 'no'} ({bar:g} ms)",
             ]
         )
-    print_table(
+    tables.print_table(
         [
             "data",
             "design",
@@ -339,7 +327,7 @@ def main(argv: list[str] | None = None) -> None:
         ]
         for c, med, low in zero_shot
     ]
-    print_table(["model", "calls", "median", "min", f"within {BAR_ZERO_SHOT_MS:g} ms"], rows)
+    tables.print_table(["model", "calls", "median", "min", f"within {BAR_ZERO_SHOT_MS:g} ms"], rows)
 
 
 if __name__ == "__main__":

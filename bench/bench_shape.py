@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import platform
 import statistics
 import sys
 import time
@@ -50,6 +48,7 @@ BENCH = Path(__file__).resolve().parent
 if str(BENCH) not in sys.path:
     sys.path.insert(0, str(BENCH))
 
+import tables  # noqa: E402  (bench/tables.py: run as a script, bench/ is on sys.path)
 from reference_env import OpenCVSettings, ReferenceEnvError, run_opencv_reference  # noqa: E402
 
 from app.core.geometry import resample_outline  # noqa: E402
@@ -271,20 +270,9 @@ def opencv_rows(result: dict[str, Any]) -> list[OpenCVRow]:
     ]
 
 
-def print_table(columns: list[str], rows: list[list[str]]) -> None:
-    print("| " + " | ".join(columns) + " |")
-    print("|" + "---|" * len(columns))
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
-    print()
-
-
 def machine_line() -> str:
-    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return (
-        f"machine: {platform.machine()}, {os.cpu_count()} CPUs ({affinity} usable), Python "
-        f"{platform.python_version()}, numpy {np.__version__}, OpenCV {cv2.__version__} "
-        f"({cv2.getNumThreads()} threads)"
+    return tables.machine_line(
+        f"numpy {np.__version__}", f"OpenCV {cv2.__version__} ({cv2.getNumThreads()} threads)"
     )
 
 
@@ -346,7 +334,7 @@ def print_pairwise(
                 fmt_distance(ours_d[i] if ours_d is not None else None),
             ]
         )
-    print_table(columns, table)
+    tables.print_table(columns, table)
 
 
 def print_summary(opencv: list[OpenCVRow] | None, ours_ms: list[float] | None) -> None:

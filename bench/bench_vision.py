@@ -21,8 +21,6 @@ Run from the repository root: ``python bench/bench_vision.py [--repeats N] [--gr
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import struct
 import sys
@@ -40,6 +38,8 @@ from numpy.typing import NDArray
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+
+import tables  # noqa: E402  (bench/tables.py: run as a script, bench/ is on sys.path)
 
 from app.core.vision.decode import decode_image  # noqa: E402
 from app.core.vision.segment import Segmentation, segment  # noqa: E402
@@ -219,20 +219,9 @@ def ms(t: Timing | None) -> str:
     return "n/a" if t is None else f"{1e3 * t.median_s:.2f}"
 
 
-def print_table(columns: list[str], rows: list[list[str]]) -> None:
-    print("| " + " | ".join(columns) + " |")
-    print("|" + "---|" * len(columns))
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
-    print()
-
-
 def machine_line() -> str:
-    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return (
-        f"machine: {platform.machine()}, {os.cpu_count()} CPUs ({affinity} usable), Python "
-        f"{platform.python_version()}, numpy {np.__version__}, OpenCV {cv2.__version__} "
-        f"({cv2.getNumThreads()} threads)"
+    return tables.machine_line(
+        f"numpy {np.__version__}", f"OpenCV {cv2.__version__} ({cv2.getNumThreads()} threads)"
     )
 
 
@@ -252,7 +241,7 @@ def print_decoding(rows: list[ImageRow]) -> None:
                 f"{ratio:.2f}",
             ]
         )
-    print_table(["image", "size", "KiB", "repeats", "cv2.imdecode", "decode_image", "ratio"], table)
+    tables.print_table(["image", "size", "KiB", "repeats", "cv2.imdecode", "decode_image", "ratio"], table)
 
 
 def print_pipeline(rows: list[PipelineRow], sizes: dict[str, tuple[int, int]], grabcut: bool) -> None:
@@ -272,7 +261,7 @@ def print_pipeline(rows: list[PipelineRow], sizes: dict[str, tuple[int, int]], g
                 ("yes" if 1e3 * r.pipeline.median_s <= PIPELINE_BAR_MS else "no") if at_size else "-"
             )
         table.append(cells)
-    print_table(columns, table)
+    tables.print_table(columns, table)
 
 
 def print_refusals(rows: list[tuple[str, int, Timing]]) -> None:
@@ -290,7 +279,7 @@ def print_refusals(rows: list[tuple[str, int, Timing]]) -> None:
         for label, n, t in rows
     ]
     columns = ["input", "bytes", "outcome", "repeats", "median", "min", f"<= {REFUSAL_BAR_US:g} us"]
-    print_table(columns, table)
+    tables.print_table(columns, table)
 
 
 def print_summary(pipelines: list[PipelineRow], sizes: dict[str, tuple[int, int]]) -> None:
