@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import json
 import uuid
 from typing import Any
 
 from fastapi import APIRouter, Request, Response
-from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ValidationError
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
+from app.api.bodies import invalid, json_body, media_type, validated
 from app.api.problems import ProblemError, problem_responses
 from app.api.routes.calibrations import request_calibration
 from app.api.schemas import CageFormParams, CageJsonRequest, CageResult
@@ -61,56 +59,29 @@ CAGE_REQUEST_BODY: dict[str, Any] = {
 }
 
 
-def _invalid(error: ValidationError, where: str) -> RequestValidationError:
-    errors = [
-        {"loc": (where, *e["loc"]), "msg": e["msg"], "type": e["type"], "input": e.get("input")}
-        for e in error.errors(include_url=False, include_context=False)
-    ]
-    return RequestValidationError(errors)
-
-
-def _validated(model: type[BaseModel], data: Any, where: str) -> Any:
-    try:
-        return model.model_validate(data)
-    except ValidationError as error:
-        raise _invalid(error, where) from None
-
-
 async def _request_from_form(request: Request, state: ServiceState) -> CageRequest:
     form = await request.form(max_files=2, max_fields=len(FORM_FIELDS) + 2)
     try:
         unknown = sorted(set(form.keys()) - FORM_FIELDS - FILE_FIELDS)
         if unknown:
-            raise RequestValidationError(
-                [{"loc": ("body", unknown[0]), "msg": "unknown form field", "type": "extra_forbidden"}]
-            )
+            raise invalid(unknown[0], "unknown form field", "extra_forbidden")
         files: dict[str, bytes] = {}
         for name in FILE_FIELDS:
             part = form.get(name)
             if part is None:
                 continue
             if not isinstance(part, UploadFile):
-                raise RequestValidationError(
-                    [{"loc": ("body", name), "msg": "must be a file part", "type": "file_expected"}]
-                )
+                raise invalid(name, "must be a file part", "file_expected")
             files[name] = await part.read()
         fields: dict[str, Any] = {k: v for k, v in form.items() if k in FORM_FIELDS and isinstance(v, str)}
         if "roi" in fields:
             parts = fields["roi"].replace(" ", ",").split(",")
             fields["roi"] = [p for p in parts if p]
-        params: CageFormParams = _validated(CageFormParams, fields, "body")
+        params: CageFormParams = validated(CageFormParams, fields)
     finally:
         await form.close()
     if "image" not in files and "mask" not in files:
-        raise RequestValidationError(
-            [
-                {
-                    "loc": ("body", "image"),
-                    "msg": "an image (or a mask) file part is required",
-                    "type": "missing",
-                }
-            ]
-        )
+        raise invalid("image", "an image (or a mask) file part is required", "missing")
     image = files.get("image", files.get("mask"))
     assert image is not None
     s = state.settings
@@ -138,14 +109,7 @@ async def _request_from_form(request: Request, state: ServiceState) -> CageReque
 
 
 async def _request_from_json(request: Request, state: ServiceState) -> CageRequest:
-    raw = await request.body()
-    try:
-        data = json.loads(raw)
-    except ValueError as error:
-        raise RequestValidationError(
-            [{"loc": ("body",), "msg": f"not JSON: {error}", "type": "json_invalid"}]
-        ) from None
-    body: CageJsonRequest = _validated(CageJsonRequest, data, "body")
+    body = validated(CageJsonRequest, await json_body(request))
     limit = state.settings.max_polygon_vertices
     if len(body.polygon_mm) > limit:
         raise ProblemError(
@@ -188,7 +152,7 @@ def _links(result_id: str, outcome_doc: dict[str, Any]) -> dict[str, str]:
 )
 async def create_cage(request: Request) -> dict[str, Any]:
     state = service_state(request)
-    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    content_type = media_type(request)
     if content_type == "multipart/form-data":
         cage_request = await _request_from_form(request, state)
     elif content_type == "application/json":

@@ -10,11 +10,11 @@ import json
 from typing import Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response
-from fastapi.exceptions import RequestValidationError
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
 from app.api.auth import require_writer
+from app.api.bodies import invalid, json_body, media_type, parse_json
 from app.api.problems import ProblemError, problem_responses
 from app.api.state import ServiceState, service_state
 from app.core.calibration import Calibration, MarkerLayout, calibrate_markers, robot_from_document
@@ -182,14 +182,7 @@ def _document(state: ServiceState, stored: StoredCalibration, *, full: bool) -> 
 
 
 def _json_field(text: str | None, field: str) -> Any:
-    if text is None:
-        return None
-    try:
-        return json.loads(text)
-    except ValueError as error:
-        raise RequestValidationError(
-            [{"loc": ("body", field), "msg": f"not JSON: {error}", "type": "json_invalid"}]
-        ) from None
+    return None if text is None else parse_json(text, field)
 
 
 def _number(value: Any, field: str, default: float, kind: type = float) -> Any:
@@ -198,11 +191,9 @@ def _number(value: Any, field: str, default: float, kind: type = float) -> Any:
     try:
         out = kind(value)
     except (TypeError, ValueError):
-        raise RequestValidationError(
-            [{"loc": ("body", field), "msg": f"must be a {kind.__name__}", "type": "type_error"}]
-        ) from None
+        raise invalid(field, f"must be a {kind.__name__}", "type_error") from None
     if not out > 0:
-        raise RequestValidationError([{"loc": ("body", field), "msg": "must be > 0", "type": "greater_than"}])
+        raise invalid(field, "must be > 0", "greater_than")
     return out
 
 
@@ -229,31 +220,20 @@ def _from_markers(
 
 async def _parse(request: Request, state: ServiceState) -> tuple[str, Calibration]:
     s = state.settings
-    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    content_type = media_type(request)
     if content_type == "application/json":
-        try:
-            body = json.loads(await request.body())
-        except ValueError as error:
-            raise RequestValidationError(
-                [{"loc": ("body",), "msg": f"not JSON: {error}", "type": "json_invalid"}]
-            ) from None
+        body = await json_body(request)
         if not isinstance(body, dict) or "name" not in body or "pairs" not in body:
-            raise RequestValidationError(
-                [{"loc": ("body",), "msg": "expected an object with name and pairs", "type": "missing"}]
-            )
+            raise invalid(None, "expected an object with name and pairs", "missing")
         unknown = sorted(set(body) - {"name", "pairs", "image_size", "robot", "max_rms_px"})
         if unknown:
-            raise RequestValidationError(
-                [{"loc": ("body", unknown[0]), "msg": "unknown field", "type": "extra_forbidden"}]
-            )
+            raise invalid(unknown[0], "unknown field", "extra_forbidden")
         name = validate_name("calibration", body["name"])
         size = body.get("image_size")
         if size is not None and not (
             isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)
         ):
-            raise RequestValidationError(
-                [{"loc": ("body", "image_size"), "msg": "must be [width, height] px", "type": "value_error"}]
-            )
+            raise invalid("image_size", "must be [width, height] px", "value_error")
         max_rms = _number(body.get("max_rms_px"), "max_rms_px", s.calibration_max_rms_px)
         calibration = await run_in_threadpool(
             Calibration.from_points,
@@ -276,18 +256,12 @@ async def _parse(request: Request, state: ServiceState) -> tuple[str, Calibratio
         known = {"name", "image", "layout", "robot", "max_rms_px", "min_markers"}
         unknown = sorted(set(form.keys()) - known)
         if unknown:
-            raise RequestValidationError(
-                [{"loc": ("body", unknown[0]), "msg": "unknown form field", "type": "extra_forbidden"}]
-            )
+            raise invalid(unknown[0], "unknown form field", "extra_forbidden")
         image_part, name_field = form.get("image"), form.get("name")
         if not isinstance(name_field, str):
-            raise RequestValidationError(
-                [{"loc": ("body", "name"), "msg": "field required", "type": "missing"}]
-            )
+            raise invalid("name", "field required", "missing")
         if not isinstance(image_part, UploadFile):
-            raise RequestValidationError(
-                [{"loc": ("body", "image"), "msg": "an image file part is required", "type": "missing"}]
-            )
+            raise invalid("image", "an image file part is required", "missing")
         image = await image_part.read()
         layout_text = await _text_part(form.get("layout"))
         robot = _json_field(await _text_part(form.get("robot")), "robot")
@@ -296,9 +270,7 @@ async def _parse(request: Request, state: ServiceState) -> tuple[str, Calibratio
     finally:
         await form.close()
     if layout_text is None:
-        raise RequestValidationError(
-            [{"loc": ("body", "layout"), "msg": "the marker layout (JSON) is required", "type": "missing"}]
-        )
+        raise invalid("layout", "the marker layout (JSON) is required", "missing")
     name = validate_name("calibration", name_field)
     calibration = await run_in_threadpool(_from_markers, state, image, layout_text, robot, max_rms, minimum)
     return name, calibration

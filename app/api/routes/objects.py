@@ -9,14 +9,13 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, Depends, Request, Response
-from fastapi.exceptions import RequestValidationError
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
 from app.api.auth import require_writer
+from app.api.bodies import invalid, json_body, media_type, validated
 from app.api.jobs import ProgressFn
 from app.api.problems import ProblemError, problem_responses
-from app.api.routes.cages import _validated
 from app.api.schemas import JobModel, ObjectInfo, ObjectList, ObjectUpload
 from app.api.state import ServiceState, service_state
 from app.errors import InvalidInputError
@@ -151,15 +150,9 @@ def get_object(name: str, request: Request) -> dict[str, Any]:
 
 async def _parse_upload(request: Request, state: ServiceState) -> tuple[str, str, bytes]:
     """(name, file suffix, file bytes) of a mesh or polygons upload, validated."""
-    content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    content_type = media_type(request)
     if content_type == "application/json":
-        try:
-            data = json.loads(await request.body())
-        except ValueError as error:
-            raise RequestValidationError(
-                [{"loc": ("body",), "msg": f"not JSON: {error}", "type": "json_invalid"}]
-            ) from None
-        upload: ObjectUpload = _validated(ObjectUpload, data, "body")
+        upload = validated(ObjectUpload, await json_body(request))
         limit = state.settings.max_polygon_vertices
         for i, view in enumerate(upload.views):
             if len(view.polygon_mm) > limit:
@@ -183,13 +176,9 @@ async def _parse_upload(request: Request, state: ServiceState) -> tuple[str, str
     try:
         name, part = form.get("name"), form.get("file")
         if not isinstance(name, str):
-            raise RequestValidationError(
-                [{"loc": ("body", "name"), "msg": "field required", "type": "missing"}]
-            )
+            raise invalid("name", "field required", "missing")
         if not isinstance(part, UploadFile):
-            raise RequestValidationError(
-                [{"loc": ("body", "file"), "msg": "a mesh file part is required", "type": "missing"}]
-            )
+            raise invalid("file", "a mesh file part is required", "missing")
         data = await part.read()
         filename = part.filename
     finally:
