@@ -13,15 +13,11 @@ import asyncio
 import json
 import os
 import re
-import shutil
-import signal
-import socket
 import struct
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
-from contextlib import contextmanager, suppress
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -39,6 +35,7 @@ from app.client import (
 )
 from app.errors import SeveralObjectsError
 from app.pipeline import CageRequest, Method, run_cage
+from tests.live import LiveServer, free_port, live_server
 
 ROOT = Path(__file__).resolve().parents[2]
 SHARED = ROOT / ".." / "shared" / "data"
@@ -46,102 +43,11 @@ MUG = json.loads((ROOT / "app" / "examples" / "mug_top.json").read_text())["poin
 SQUARE = [[0.0, 0.0], [40.0, 0.0], [40.0, 40.0], [0.0, 40.0]]
 SHIPPED = "v0001"
 TOKEN = "e2e-token-42"
-START_TIMEOUT_S = 90.0
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 # ---------------------------------------------------------------------------------------------------
 # the live server
-
-
-@dataclass
-class LiveServer:
-    url: str
-    store: Path
-    process: subprocess.Popen[bytes]
-    log: Path
-
-    def client(self, token: str | None = None) -> CagenetClient:
-        return CagenetClient(self.url, token=token, timeout=60.0)
-
-    def log_tail(self, lines: int = 30) -> str:
-        text = self.log.read_text(errors="replace") if self.log.exists() else ""
-        return "\n".join(text.splitlines()[-lines:])
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        port: int = probe.getsockname()[1]
-        return port
-
-
-def _stop(process: subprocess.Popen[bytes]) -> None:
-    """SIGTERM to the server's process group (supervisor and workers), then SIGKILL what is left."""
-    for sig, grace in ((signal.SIGTERM, 15.0), (signal.SIGKILL, 5.0)):
-        try:
-            os.killpg(process.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            process.wait(grace)
-        except subprocess.TimeoutExpired:
-            continue
-    with suppress(ProcessLookupError):  # a worker that outlived its supervisor keeps the group alive
-        os.killpg(process.pid, signal.SIGKILL)
-    if process.poll() is None:
-        process.wait(5.0)
-
-
-@contextmanager
-def live_server(
-    folder: Path, *, workers: int = 1, token: str | None = None, env: dict[str, str] | None = None
-) -> Iterator[LiveServer]:
-    """`python -m app.cli serve` over a copy of model_store, ready (/readyz) when this yields."""
-    store = folder / "model_store"
-    shutil.copytree(
-        ROOT / "model_store",
-        store,
-        ignore=shutil.ignore_patterns(".results", "store.lock", ".tmp-*", ".trash-*"),
-    )
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("CAGENET_")}
-    environment |= {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"} | (env or {})
-    if token is not None:
-        environment["CAGENET_API_TOKEN"] = token
-    log = folder / "server.log"
-    for _attempt in range(3):  # a free port can be taken between the probe and the bind
-        port = _free_port()
-        with log.open("wb") as out:
-            process = subprocess.Popen(
-                [sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
-                + ["--store", str(store), "--workers", str(workers), "--log-level", "warning"],
-                cwd=ROOT,
-                env=environment,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                start_new_session=True,  # its own process group: killed as one
-            )
-        server = LiveServer(f"http://127.0.0.1:{port}", store, process, log)
-        try:
-            deadline = time.monotonic() + START_TIMEOUT_S
-            with server.client() as client:
-                while process.poll() is None and time.monotonic() < deadline:
-                    try:
-                        if client.ready()["ready"]:
-                            break
-                    except CagenetConnectionError:
-                        pass
-                    time.sleep(0.1)
-            if process.poll() is not None and "in use" in server.log_tail():
-                continue
-            assert process.poll() is None, f"the server exited ({process.returncode}):\n{server.log_tail()}"
-            assert time.monotonic() < deadline, f"not ready in {START_TIMEOUT_S} s:\n{server.log_tail()}"
-            yield server
-            return
-        finally:
-            _stop(process)
-    pytest.fail(f"no free port after 3 attempts:\n{server.log_tail()}")
 
 
 @pytest.fixture(scope="module")
@@ -393,7 +299,7 @@ def test_predict_errors_are_one_line(
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "404 Unknown model version" in err
 
-    port = _free_port()  # nothing listens there
+    port = free_port()  # nothing listens there
     assert main(["predict", shape, "--url", f"http://127.0.0.1:{port}"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1
@@ -565,7 +471,7 @@ def test_two_workers_share_results_and_the_default(tmp_path: Path) -> None:
 
 
 def test_an_unreachable_server_is_a_connection_error() -> None:
-    port = _free_port()
+    port = free_port()
     with CagenetClient(f"http://127.0.0.1:{port}", timeout=5.0) as cagenet:
         with pytest.raises(CagenetConnectionError, match="cannot connect"):
             cagenet.health()

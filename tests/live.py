@@ -1,0 +1,123 @@
+"""A real `cagenet serve` process on a loopback port, for the end-to-end and hardening suites.
+
+Each server runs over a private copy of the shipped model store, in its own process group, and is
+killed (the whole group, workers included) when its context ends, whatever the test did.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from app.client import CagenetClient, CagenetConnectionError
+
+ROOT = Path(__file__).resolve().parents[1]
+START_TIMEOUT_S = 90.0
+
+__all__ = ["ROOT", "START_TIMEOUT_S", "LiveServer", "free_port", "live_server", "stop_group"]
+
+
+@dataclass
+class LiveServer:
+    url: str
+    store: Path
+    process: subprocess.Popen[bytes]
+    log: Path
+
+    def client(self, token: str | None = None) -> CagenetClient:
+        return CagenetClient(self.url, token=token, timeout=60.0)
+
+    def log_tail(self, lines: int = 30) -> str:
+        text = self.log.read_text(errors="replace") if self.log.exists() else ""
+        return "\n".join(text.splitlines()[-lines:])
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+def stop_group(process: subprocess.Popen[bytes]) -> None:
+    """SIGTERM to the server's process group (supervisor and workers), then SIGKILL what is left."""
+    for sig, grace in ((signal.SIGTERM, 15.0), (signal.SIGKILL, 5.0)):
+        try:
+            os.killpg(process.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            process.wait(grace)
+        except subprocess.TimeoutExpired:
+            continue
+    with suppress(ProcessLookupError):  # a worker that outlived its supervisor keeps the group alive
+        os.killpg(process.pid, signal.SIGKILL)
+    if process.poll() is None:
+        process.wait(5.0)
+
+
+@contextmanager
+def live_server(
+    folder: Path,
+    *,
+    workers: int = 1,
+    token: str | None = None,
+    env: dict[str, str] | None = None,
+    args: Sequence[str] = (),
+) -> Iterator[LiveServer]:
+    """`python -m app.cli serve` over a copy of model_store, ready (/readyz) when this yields."""
+    store = folder / "model_store"
+    shutil.copytree(
+        ROOT / "model_store",
+        store,
+        ignore=shutil.ignore_patterns(".results", "store.lock", ".tmp-*", ".trash-*"),
+    )
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("CAGENET_")}
+    environment |= {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"} | (env or {})
+    if token is not None:
+        environment["CAGENET_API_TOKEN"] = token
+    log = folder / "server.log"
+    for _attempt in range(3):  # a free port can be taken between the probe and the bind
+        port = free_port()
+        with log.open("wb") as out:
+            process = subprocess.Popen(
+                [sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
+                + ["--store", str(store), "--workers", str(workers), "--log-level", "warning", *args],
+                cwd=ROOT,
+                env=environment,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,  # its own process group: killed as one
+            )
+        server = LiveServer(f"http://127.0.0.1:{port}", store, process, log)
+        try:
+            deadline = time.monotonic() + START_TIMEOUT_S
+            with server.client() as client:
+                while process.poll() is None and time.monotonic() < deadline:
+                    try:
+                        if client.ready()["ready"]:
+                            break
+                    except CagenetConnectionError:
+                        pass
+                    time.sleep(0.1)
+            if process.poll() is not None and "in use" in server.log_tail():
+                continue
+            assert process.poll() is None, f"the server exited ({process.returncode}):\n{server.log_tail()}"
+            assert time.monotonic() < deadline, f"not ready in {START_TIMEOUT_S} s:\n{server.log_tail()}"
+            yield server
+            return
+        finally:
+            stop_group(process)
+    pytest.fail(f"no free port after 3 attempts:\n{server.log_tail()}")
