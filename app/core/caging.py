@@ -80,6 +80,9 @@ class Grid:
     ys: FloatArray
     thetas: FloatArray
     radius: float
+    # the polygon's thinnest part (mm, zero pin radius) when make_grid measured it to size the grid:
+    # kept so the trust check of the same result need not rasterise the polygon again
+    thinnest_mm: float | None = None
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -132,9 +135,11 @@ def make_grid(
     their grasps), an even nt (theta = 0 and -pi on the grid) and at most ``max_cells`` cells.
     """
     radius = max_radius(polygon, np.zeros(2)) + pin_radius
+    thinnest_mm = None
     if shape is None:
         nx, _, nt = DEFAULT_GRID
-        width = thinnest_part(polygon) + 2 * pin_radius
+        thinnest_mm = thinnest_part(polygon)
+        width = thinnest_mm + 2 * pin_radius
         needed = math.ceil(2 * radius * cells_across / width) + 1
         cap = int(math.sqrt(cell_budget / nt))
         cap -= 1 - cap % 2
@@ -148,7 +153,9 @@ def make_grid(
     if nx * ny * nt > max_cells:
         raise InvalidInputError(f"grid {nx} x {ny} x {nt} has more than the limit of {max_cells:,} cells")
     thetas = -math.pi + 2 * math.pi * np.arange(nt) / nt
-    return Grid(np.linspace(-radius, radius, nx), np.linspace(-radius, radius, ny), thetas, radius)
+    return Grid(
+        np.linspace(-radius, radius, nx), np.linspace(-radius, radius, ny), thetas, radius, thinnest_mm
+    )
 
 
 # ---------------------------------------------------------------------------------------------------

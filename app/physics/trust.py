@@ -99,7 +99,8 @@ def trust_regime(
         grid = make_grid(poly - polygon_centroid(poly), check_pin_radius(pin_radius))
     else:
         grid = result.grid
-    cells = thinnest_part(poly) / min(grid.dx, grid.dy)
+    thinnest = thinnest_part(poly) if grid.thinnest_mm is None else grid.thinnest_mm
+    cells = thinnest / min(grid.dx, grid.dy)
     ratio = None if result is None else cliff_ratio(result)
     reasons = []
     if cells < THIN_PART_CELLS_MIN:
