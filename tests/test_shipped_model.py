@@ -18,7 +18,7 @@ from app.training import load_predictor
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "model_store"
 # the command that built the shipped version (also in model_store/README.md)
-BUILD = ["train", "--kb", "paper", "--created-at", "2026-12-13T00:00:00.000Z"]
+BUILD = ["train", "--kb", "paper", "--shortlist", "12", "--created-at", "2026-12-14T00:00:00.000Z"]
 # where the BLAS differs: the fit is a few hundred alternating solves, each exact to ~1e-15 relative
 REBUILD_RTOL, REBUILD_ATOL = 1e-6, 1e-9
 

@@ -101,6 +101,9 @@ class Hyperparameters(BaseModel):
     design: Literal["constant", "linear", "quadratic"] | None = None
     d_thd: float | None = Field(None, gt=0, le=100, allow_inf_nan=False)
     gamma: float | None = Field(None, gt=0, le=1e3, allow_inf_nan=False)
+    shortlist: int | None = Field(
+        None, ge=1, le=100_000, description="views fully matched per prediction (ZeroShotSettings)"
+    )
 
 
 class TrainRequest(BaseModel):

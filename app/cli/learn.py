@@ -45,6 +45,14 @@ def add_hyperparameter_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--design", choices=["constant", "linear", "quadratic"], default=None)
     g.add_argument("--d-thd", type=positive, default=None, metavar="D", help="similarity threshold")
     g.add_argument("--gamma", type=positive, default=None, help="similarity weight exponent")
+    g.add_argument(
+        "--shortlist",
+        type=int_at_least(1),
+        default=None,
+        metavar="N",
+        help="views fully matched per prediction (fewer: faster, and a task none of whose views is "
+        "among them gets no weight)",
+    )
 
 
 def _add_store_option(p: argparse.ArgumentParser) -> None:
