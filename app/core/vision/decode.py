@@ -6,6 +6,7 @@ A 20,000 x 20,000 PNG of a few kilobytes (a "pixel bomb") must be refused before
 
 from __future__ import annotations
 
+import re
 import struct
 from dataclasses import dataclass
 from enum import Enum
@@ -19,10 +20,12 @@ from app.errors import ImageDecodeError, ImageTooLargeError, UnsupportedImageTyp
 __all__ = [
     "DEFAULT_MAX_BYTES",
     "DEFAULT_MAX_PIXELS",
+    "MAX_JPEG_SCANS",
     "DecodedImage",
     "ImageFormat",
     "decode_image",
     "gif_frames",
+    "jpeg_scans",
     "read_dimensions",
     "sniff_format",
 ]
@@ -30,6 +33,9 @@ __all__ = [
 DEFAULT_MAX_BYTES = 20 * 1024 * 1024
 DEFAULT_MAX_PIXELS = 40_000_000
 MIN_ALPHA_FRACTION = 0.005
+# libjpeg re-reads the whole image for every scan, repeated ones too: 3,000 extra 23-byte scans made a
+# 280 kB 6000 x 6000 JPEG take 3.3 s to decode. Encoders write about 10 (progressive) or 1 to 4.
+MAX_JPEG_SCANS = 256
 
 
 class ImageFormat(Enum):
@@ -114,6 +120,35 @@ def _jpeg_dimensions(data: bytes) -> tuple[int, int]:
     raise ImageDecodeError("truncated or corrupt JPEG: no frame header")
 
 
+# in entropy-coded data a 0xFF byte is followed by 0x00 (stuffing), a restart marker or the next marker
+_MARKER_AFTER_SCAN = re.compile(rb"\xff[^\x00\xd0-\xd7\xff]")
+
+
+def jpeg_scans(data: bytes, stop_after: int = MAX_JPEG_SCANS + 1) -> int:
+    """The number of scans (SOS segments) before the end of a JPEG's image, counting no further than
+    ``stop_after``, by walking its segments (nothing is decoded)."""
+    i, n, scans = 2, len(data), 0
+    while i + 4 <= n and data[i] == 0xFF and scans < stop_after:
+        marker = data[i + 1]
+        if marker == 0xFF:
+            i += 1
+            continue
+        if marker == 0xD9:
+            break
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        i += 2 + length
+        if marker == 0xDA:
+            scans += 1
+            found = _MARKER_AFTER_SCAN.search(data, i)
+            if found is None:
+                break
+            i = found.start()
+    return scans
+
+
 def jpeg_orientation(data: bytes) -> int:
     """The EXIF orientation (1-8) of a JPEG, 1 when it has none or it cannot be read.
 
@@ -192,20 +227,29 @@ def _bmp_dimensions(data: bytes) -> tuple[int, int]:
     return abs(width), abs(height)
 
 
-def _tiff_dimensions(data: bytes) -> tuple[int, int]:
+_TIFF_SIZE_TAGS = (256, 257, 322, 323)  # ImageWidth, ImageLength, TileWidth, TileLength
+
+
+def _tiff_sizes(data: bytes) -> dict[int, int]:
+    """The first directory's size fields (``_TIFF_SIZE_TAGS``, SHORT or LONG) that are present."""
     endian = "<" if data[:2] == b"II" else ">"
     try:
         (offset,) = struct.unpack(endian + "I", data[4:8])
         (count,) = struct.unpack(endian + "H", data[offset : offset + 2])
-        dims: dict[int, int] = {}
+        sizes: dict[int, int] = {}
         for k in range(count):
             entry = data[offset + 2 + 12 * k : offset + 14 + 12 * k]
             tag, kind, _n = struct.unpack(endian + "HHI", entry[:8])
-            if tag in (256, 257):  # ImageWidth, ImageLength: SHORT or LONG
+            if tag in _TIFF_SIZE_TAGS:
                 fmt = "H" if kind == 3 else "I"
-                dims[tag] = struct.unpack(endian + fmt, entry[8 : 8 + struct.calcsize(fmt)])[0]
+                sizes[tag] = struct.unpack(endian + fmt, entry[8 : 8 + struct.calcsize(fmt)])[0]
     except struct.error:
         raise ImageDecodeError("truncated or corrupt TIFF: first directory unreadable") from None
+    return sizes
+
+
+def _tiff_dimensions(data: bytes) -> tuple[int, int]:
+    dims = _tiff_sizes(data)
     if 256 not in dims or 257 not in dims:
         raise ImageDecodeError("corrupt TIFF: no image width or length")
     return dims[256], dims[257]
@@ -267,11 +311,34 @@ def read_dimensions(data: bytes) -> tuple[ImageFormat, int, int]:
     return fmt, width, height
 
 
+def _png_chunks_complete(data: bytes) -> bool:
+    """Whether the chunks, walked by their lengths, reach IEND (trailing bytes after it are allowed).
+
+    Raises ImageDecodeError for a chunk longer than the data left: OpenCV allocates a chunk's declared
+    length before reading it, and a 500-byte PNG declaring a 3 GB chunk took 3 GB and 2.5 s.
+    """
+    i, n = 8, len(data)
+    length_at = struct.Struct(">I").unpack_from  # the loop runs once per chunk: 1.7 M in 20 MB
+    while i + 8 <= n:
+        (length,) = length_at(data, i)
+        if i + 12 + length > n:
+            kind = data[i + 4 : i + 8]
+            name = kind.decode("ascii") if kind.isalpha() else kind.hex(" ")
+            raise ImageDecodeError(
+                f"truncated or corrupt PNG: chunk {name} at byte {i} needs {12 + length:,} bytes, "
+                f"{n - i:,} are left"
+            )
+        if data.startswith(b"IEND", i + 4):
+            return True
+        i += 12 + length
+    return False
+
+
 def _looks_complete(fmt: ImageFormat, data: bytes) -> bool:
     """A cheap end-of-stream check: decoders fill a truncated JPEG with grey instead of failing."""
     # anywhere after the header, not only at the very end: cameras and phones append trailers
     if fmt is ImageFormat.PNG:
-        return data.rfind(b"IEND") > 8
+        return _png_chunks_complete(data)
     if fmt is ImageFormat.JPEG:
         return data.rfind(b"\xff\xd9") > 2
     if fmt is ImageFormat.BMP:
@@ -315,6 +382,21 @@ def decode_image(
             raise ImageDecodeError("truncated GIF: the data ends before the image does")
     elif not _looks_complete(fmt, data):
         raise ImageDecodeError(f"truncated {fmt.value.upper()}: the data ends before the image does")
+    if fmt is ImageFormat.TIFF:
+        # OpenCV allocates one tile whatever the image's size: a 64 x 48 TIFF declaring 15008 x 15008
+        # tiles took 860 MB
+        sizes = _tiff_sizes(data)
+        tile_w, tile_h = sizes.get(322, 0), sizes.get(323, 0)
+        if tile_w * tile_h > max_pixels:
+            raise ImageTooLargeError(
+                f"the TIFF declares tiles of {tile_w} x {tile_h} = {tile_w * tile_h:,} pixels, more than the "
+                f"limit of {max_pixels:,}"
+            )
+    if fmt is ImageFormat.JPEG and jpeg_scans(data) > MAX_JPEG_SCANS:
+        raise ImageDecodeError(
+            f"corrupt JPEG: more than {MAX_JPEG_SCANS} scans (encoders write up to about 10); refused "
+            "before decoding, which reads the whole image once per scan"
+        )
     # old OS/2 bitmaps (12-byte header) come back grey with UNCHANGED; they have no alpha to keep
     os2 = fmt is ImageFormat.BMP and data[14:18] == b"\x0c\x00\x00\x00"
     flags = cv2.IMREAD_COLOR if os2 else cv2.IMREAD_UNCHANGED

@@ -25,6 +25,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from app.errors import (
+    ImageError,
     InvalidInputError,
     NoObjectError,
     ObjectCutError,
@@ -41,6 +42,7 @@ FloatImage = NDArray[np.float32]
 LUMINANCE_WEIGHT = 0.5
 MIN_OBJECT_PX = 400
 MIN_OBJECT_SIDE_PX = 12
+MIN_IMAGE_SIDE_PX = MIN_OBJECT_SIDE_PX + 2  # the object and a pixel of background either side
 COMPARABLE_RATIO = 0.25
 SURFACE_FRACTION = 0.3
 LARGE_FRACTION = 0.15
@@ -450,6 +452,13 @@ def segment(
     x, y, rw, rh = _check_roi(roi, w, h)
     where = "region of interest" if roi is not None else "image"
     view = rgb[y : y + rh, x : x + rw]
+    # an object must be MIN_OBJECT_SIDE_PX across and clear of the border: a narrower image cannot hold
+    # one, and the border band of the background fit would not even fit inside it
+    if min(rw, rh) < MIN_IMAGE_SIDE_PX:
+        raise ObjectTooSmallError(
+            f"the {where} is {rw} x {rh} px: an object at least {MIN_OBJECT_SIDE_PX} px across, clear of "
+            f"the border, needs {MIN_IMAGE_SIDE_PX} px in each direction"
+        )
 
     if mask is not None:
         if mask.shape != (h, w):
@@ -467,6 +476,15 @@ def segment(
         timings["select"] = 1e3 * (time.perf_counter() - t0)
     else:
         f = max(1, -(-max(rw, rh) // WORKING_SIDE_PX))
+        # a long thin strip shrunk by its long side would vanish across (zero rows): its short side stays
+        # wide enough to hold an object, within the working pixels of a square image, or it is refused
+        # (at full resolution a 2,000,000 x 20 px strip took 1.3 GB)
+        f = min(f, min(rw, rh) // MIN_IMAGE_SIDE_PX)
+        if (rw // f) * (rh // f) > WORKING_SIDE_PX**2:
+            raise ImageError(
+                f"the {where} is {rw} x {rh} px: too long and thin to search for an object; crop it or "
+                "give a region of interest"
+            )
         small = view if f == 1 else cv2.resize(view, (rw // f, rh // f), interpolation=cv2.INTER_AREA)
         hs, ws = small.shape[:2]
         # detection on a lightly smoothed image: pixel noise averages out before the threshold, which
