@@ -582,6 +582,12 @@ def _prepare(
         dist = np.linalg.norm(X - own[:, None, :], axis=2)[_real_views(tasks, n_max)]
         dist = dist[dist > 0]
         bandwidth = float(hp.bandwidth_factor * np.median(dist)) if dist.size else 1.0
+    if not bandwidth * bandwidth > 0:
+        # the kernel divides by H^2: where that underflows to 0, a view at its task's centre (the one
+        # view of a one-view task) weighs 0/0 = NaN, and the fit fails far from the cause
+        raise InvalidInputError(
+            f"bandwidth {bandwidth:.3g} is too small: its square underflows (raise bandwidth_factor)"
+        )
     p = n_design_terms(m_x, hp.design)
     U = X - centres[:, None, :]
     sqrt_a = np.sqrt(w * _kernel(np.sum(U * U, axis=2), bandwidth))
