@@ -97,7 +97,8 @@ class CagenetAPIError(CagenetClientError):
     ``status`` the HTTP status, ``type`` the problem URN (``urn:cagenet:problem:several-objects``...;
     ``about:blank`` when the answer was not problem+json, e.g. from a proxy), ``title``, ``detail``,
     ``body`` the whole decoded problem document (with extra members such as ``bboxes`` or ``errors``;
-    the text when it was not JSON) and ``headers`` (``Retry-After`` on 503, ``WWW-Authenticate`` on 401).
+    the text when it was not JSON) and ``headers`` (``Retry-After`` on a 503 that passes by itself,
+    ``WWW-Authenticate`` on 401).
     """
 
     def __init__(

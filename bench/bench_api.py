@@ -49,6 +49,7 @@ if str(ROOT) not in sys.path:
 import tables  # noqa: E402  (bench/tables.py: run as a script, bench/ is on sys.path)
 
 from app.client import AsyncCagenetClient, CagenetClient, CagenetClientError, Method  # noqa: E402
+from tests.measure import percentile, process_rss  # noqa: E402
 
 WIDTH, HEIGHT = 640, 480
 MM_PER_PX = 0.35
@@ -159,49 +160,6 @@ def serve(folder: Path, workers: int, settings: dict[str, str]) -> Iterator[Serv
 # memory
 
 
-def _children(pid: int) -> list[int]:
-    found: list[int] = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except OSError:
-            continue
-        # pid (comm) state ppid ...: comm may hold spaces and parentheses, so split after the last ')'
-        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-            found.append(int(entry.name))
-    return found
-
-
-def process_rss(pid: int) -> dict[int, int]:
-    """RSS in bytes of ``pid`` and every process under it (uvicorn's workers and their helpers)."""
-    try:
-        import psutil  # type: ignore[import-untyped, unused-ignore]
-    except ImportError:
-        psutil = None
-    if psutil is not None:
-        root = psutil.Process(pid)
-        out: dict[int, int] = {}
-        for p in [root, *root.children(recursive=True)]:
-            with suppress(psutil.Error):
-                out[p.pid] = int(p.memory_info().rss)
-        return out
-    sizes: dict[int, int] = {}
-    todo = [pid]
-    while todo:
-        current = todo.pop()
-        try:
-            status = Path(f"/proc/{current}/status").read_text()
-        except OSError:
-            continue
-        for line in status.splitlines():
-            if line.startswith("VmRSS:"):
-                sizes[current] = int(line.split()[1]) * 1024
-        todo.extend(_children(current))
-    return sizes
-
-
 @dataclass(frozen=True)
 class Memory:
     workers: int
@@ -247,10 +205,7 @@ class Cell:
 
     def percentile_ms(self, q: float) -> float:
         """Nearest-rank percentile of the latencies."""
-        if not self.latencies_s:
-            return math.nan
-        ordered = sorted(self.latencies_s)
-        return 1e3 * ordered[min(len(ordered) - 1, max(0, math.ceil(q / 100 * len(ordered)) - 1))]
+        return 1e3 * percentile(self.latencies_s, q)
 
     @property
     def throughput(self) -> float:

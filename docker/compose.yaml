@@ -17,7 +17,9 @@ services:
       CAGENET_STORE: /srv/cagenet/model_store
       # results are shared by the replicas through this folder, so any replica answers GET /v1/cages/{id}
       CAGENET_RESULTS_DIR: /srv/cagenet/results
-      CAGENET_API_TOKEN: ${CAGENET_API_TOKEN:-}
+      # required: compose stops with this message when it is unset or empty (the service would refuse
+      # an empty token at start, and open writes behind a shared port are not what a cell wants)
+      CAGENET_API_TOKEN: ${CAGENET_API_TOKEN:?set CAGENET_API_TOKEN, the bearer token for writes}
     volumes:
       - models:/srv/cagenet/model_store
       - results:/srv/cagenet/results

@@ -7,6 +7,7 @@ killed (the whole group, workers included) when its context ends, whatever the t
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import socket
@@ -25,7 +26,17 @@ from app.client import CagenetClient, CagenetConnectionError
 ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 90.0
 
-__all__ = ["ROOT", "START_TIMEOUT_S", "LiveServer", "free_port", "live_server", "stop_group"]
+__all__ = [
+    "ROOT",
+    "START_TIMEOUT_S",
+    "LiveServer",
+    "clients_on_two_workers",
+    "free_port",
+    "live_server",
+    "on_the_same_worker",
+    "requests_served",
+    "stop_group",
+]
 
 
 @dataclass
@@ -121,3 +132,55 @@ def live_server(
         finally:
             stop_group(process)
     pytest.fail(f"no free port after 3 attempts:\n{server.log_tail()}")
+
+
+# ---------------------------------------------------------------------------------------------------
+# several workers
+
+
+def requests_served(metrics: str, route: str, method: str) -> float:
+    """Requests with status 200 on ``route`` counted by the worker that answered ``metrics``."""
+    total = 0.0
+    for line in metrics.splitlines():
+        match = re.fullmatch(r"cagenet_http_requests_total\{(.*)\} (\S+)", line)
+        if match is None:
+            continue
+        labels = dict(re.findall(r'(\w+)="([^"]*)"', match.group(1)))
+        if labels == {"route": route, "method": method, "status": "200"}:
+            total += float(match.group(2))
+    return total
+
+
+def _health_count(client: CagenetClient) -> float:
+    return requests_served(client.metrics(), "/healthz", "GET")
+
+
+def on_the_same_worker(a: CagenetClient, b: CagenetClient) -> bool:
+    """Whether the kept-alive connections of ``a`` and ``b`` reach one worker: a request through ``a``
+    shows in the counters ``b`` reads exactly when they do."""
+    before = _health_count(b)
+    a.health()
+    return _health_count(b) == before + 1
+
+
+@contextmanager
+def clients_on_two_workers(server: LiveServer) -> Iterator[tuple[CagenetClient, CagenetClient]]:
+    """Two clients whose connections are held by different workers. Each client keeps one connection
+    alive (uvicorn keeps an idle one 5 s) and the kernel hands a new connection to either worker, so
+    a few clients are enough to find one on each."""
+    opened: list[CagenetClient] = []
+    try:
+        first = server.client()
+        opened.append(first)
+        first.health()
+        for _ in range(40):
+            other = server.client()
+            opened.append(other)
+            other.health()
+            if not on_the_same_worker(first, other):
+                yield first, other
+                return
+        pytest.fail("40 connections all went to one worker: is --workers 2 in effect?")
+    finally:
+        for c in opened:
+            c.close()

@@ -230,17 +230,30 @@ def test_serve_passes_its_settings_and_a_bounded_malloc_to_the_workers(
 
     import uvicorn
 
+    from app.api.threads import THREAD_VARIABLES, available_cores, thread_budget
+    from app.cli import serve
+
     store = tmp_path / "model_store"
     shutil.copytree(EXAMPLES.parents[1] / "model_store", store)
     seen: dict[str, object] = {}
     # serve writes these for its workers: recorded now, so the test leaves the environment as it found it
-    for variable in ("MALLOC_ARENA_MAX", "CAGENET_STORE", "CAGENET_WORKERS", "CAGENET_PORT", "CAGENET_HOST"):
+    written = ("MALLOC_ARENA_MAX", "MALLOC_MMAP_THRESHOLD_", "CAGENET_MATCH_THREADS", *THREAD_VARIABLES)
+    for variable in (*written, "CAGENET_STORE", "CAGENET_WORKERS", "CAGENET_PORT", "CAGENET_HOST"):
         monkeypatch.delenv(variable, raising=False)
-    monkeypatch.setattr(uvicorn, "run", lambda app, **kw: seen.update(kw, app=app))
+    monkeypatch.setattr(uvicorn, "run", lambda app, **kw: seen.update(kw, app=app, how="run"))
+    # several workers run under serve's own supervisor (it closes the socket when they stop)
+    monkeypatch.setattr(serve, "_supervise", lambda config: seen.update(config=config, how="supervise"))
     assert main(["serve", "--port", "0", "--workers", "2", "--store", str(store)]) == 0
-    assert seen["app"] == "app.api:create_app" and seen["factory"] is True and seen["workers"] == 2
+    config = seen["config"]
+    assert seen["how"] == "supervise"
+    assert config.app == "app.api:create_app" and config.factory is True and config.workers == 2  # type: ignore[attr-defined]
     assert os.environ["CAGENET_STORE"] == str(store) and os.environ["CAGENET_WORKERS"] == "2"
     assert os.environ["MALLOC_ARENA_MAX"] == "2", "thread arenas would bloat each worker's RSS"
+    assert os.environ["MALLOC_MMAP_THRESHOLD_"] == str(32 << 20)
+    assert os.environ["NUMBA_NUM_THREADS"] == str(thread_budget(2, available_cores()))
+    seen.clear()
+    assert main(["serve", "--port", "0", "--workers", "1", "--store", str(store)]) == 0
+    assert seen.get("how") == "run" and seen["app"] == "app.api:create_app" and seen["workers"] == 1
 
 
 def test_serve_refuses_a_busy_port_in_one_line(

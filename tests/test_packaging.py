@@ -111,6 +111,8 @@ def test_compose_file_is_consistent() -> None:
     assert (ROOT / "docker" / conf).is_file()
     assert "proxy_pass $api" in (ROOT / "docker" / conf).read_text()
     assert "ports" not in api, "the replicas are reached through the proxy's one port"
+    # an empty default would pass compose and then stop every replica at start (Settings refuses it)
+    assert re.fullmatch(r"\$\{CAGENET_API_TOKEN:\?[^}]+\}", api["environment"]["CAGENET_API_TOKEN"])
     viewer = compose["services"]["viewer"]
     assert viewer["command"][0] == "viewer" and "--port" in viewer["command"]
     assert viewer["environment"]["CAGENET_RESULTS_DIR"] == api["environment"]["CAGENET_RESULTS_DIR"]

@@ -20,6 +20,7 @@ from app.api.routes import cages, calibrations, models, objects, system, views
 from app.api.schemas import CageJsonRequest, ObjectUpload
 from app.api.settings import Settings
 from app.api.state import ServiceState
+from app.api.timeouts import install_body_timeout
 
 __all__ = ["create_app", "static_dir"]
 
@@ -35,8 +36,20 @@ def static_dir() -> Path | None:
 
 
 class BodyLimit:
-    """Refuse request bodies over ``limit`` bytes with 413, counting what arrives (a client can lie in
-    Content-Length or send chunks without one) so a huge upload is cut off, not buffered."""
+    """Refuse request bodies over ``limit`` bytes with 413 problem+json, counting what arrives (a client
+    can lie in Content-Length or send chunks without one), so a huge upload is cut off, not buffered.
+
+    A declared Content-Length over the limit is answered before any of the body is read (a client
+    waiting on ``Expect: 100-continue`` never sends it). A body that grows past the limit is answered
+    the moment it does, from here, and the application is told the client left (``http.disconnect``):
+    whatever it makes of that (ClientDisconnect, a 400 from FastAPI, an ExceptionGroup out of a
+    ``BaseHTTPMiddleware``) is dropped, so no layer between here and the route can turn the 413 into
+    something else.
+
+    The 413, and any answer given before the application read its whole body (a 401 to an upload
+    without the token), say ``Connection: close``: uvicorn would otherwise keep the connection and read
+    the rest of the upload, however long, only to discard it.
+    """
 
     def __init__(self, app: ASGIApp, limit: int) -> None:
         self.app, self.limit = app, limit
@@ -45,35 +58,50 @@ class BodyLimit:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        declared = dict(scope.get("headers", [])).get(b"content-length")
+        headers = dict(scope.get("headers", []))
+        declared = headers.get(b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > self.limit:
-            await self._refuse(send, int(declared))
+            await self._refuse(send, f"{int(declared):,} declared")
             return
         seen = 0
-        started = False
+        started = cut_off = refused = False
+        body_read = b"transfer-encoding" not in headers and declared in (None, b"0")
 
         async def counted() -> Message:
-            nonlocal seen
+            nonlocal seen, cut_off, refused, body_read
+            if cut_off:
+                return {"type": "http.disconnect"}
             message = await receive()
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
+                body_read = not message.get("more_body", False)
                 if seen > self.limit:
-                    raise _TooLargeError(seen)
+                    cut_off = True
+                    if not started:  # a response under way cannot become a 413; it is cut short instead
+                        await self._refuse(send, f"{seen:,} arrived")
+                        refused = True
+                    return {"type": "http.disconnect"}
             return message
 
         async def tracked(message: Message) -> None:
             nonlocal started
+            if refused:
+                return
             if message["type"] == "http.response.start":
                 started = True
+                if not body_read:
+                    kept = [(k, v) for k, v in message.get("headers", []) if k.lower() != b"connection"]
+                    message = {**message, "headers": [*kept, (b"connection", b"close")]}
             await send(message)
 
         try:
             await self.app(scope, counted, tracked)
-        except _TooLargeError as error:
-            if not started:
-                await self._refuse(send, error.seen)
+        except Exception:
+            if not refused:
+                raise
+            log.debug("%s %s failed after its body was cut off", scope["method"], scope["path"])
 
-    async def _refuse(self, send: Send, size: int) -> None:
+    async def _refuse(self, send: Send, measured: str) -> None:
         import json
 
         body = json.dumps(
@@ -81,21 +109,16 @@ class BodyLimit:
                 "type": "urn:cagenet:problem:too-large",
                 "title": "Request too large",
                 "status": 413,
-                "detail": f"the request body has more than {self.limit:,} bytes ({size:,} seen)",
+                "detail": f"the request body has more than {self.limit:,} bytes ({measured})",
             }
         ).encode()
         headers = [
             (b"content-type", PROBLEM_MEDIA_TYPE.encode()),
             (b"content-length", str(len(body)).encode()),
+            (b"connection", b"close"),
         ]
         await send({"type": "http.response.start", "status": 413, "headers": headers})
         await send({"type": "http.response.body", "body": body})
-
-
-class _TooLargeError(Exception):
-    def __init__(self, seen: int) -> None:
-        super().__init__(seen)
-        self.seen = seen
 
 
 def _openapi(app: FastAPI) -> dict[str, Any]:
@@ -115,8 +138,27 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
                     content = response.get("content", {})
                     if str(status).startswith(("4", "5")) and "application/json" in content:
                         content[PROBLEM_MEDIA_TYPE] = content.pop("application/json")
+        _document_token(app, doc)
         app.openapi_schema = doc
     return app.openapi_schema
+
+
+def _document_token(app: FastAPI, doc: dict[str, Any]) -> None:
+    """With a token configured, the writes declare the bearer scheme they need, so clients and
+    generated tests know which calls to authenticate. The writes are the operations that document a
+    401: ``require_writer`` answers it, and nothing else does."""
+    state = getattr(app.state, "cagenet", None)
+    if state is None or state.settings.api_token is None:
+        return
+    doc["components"].setdefault("securitySchemes", {})["bearer"] = {
+        "type": "http",
+        "scheme": "bearer",
+        "description": "the service's CAGENET_API_TOKEN",
+    }
+    for path in doc.get("paths", {}).values():
+        for operation in path.values():
+            if "401" in operation.get("responses", {}):
+                operation["security"] = [{"bearer": []}]
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -135,6 +177,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         description="Caging sets for a four-pin gripper from one image (Su, Chen, Qiao & Liu 2019). "
         "Errors are RFC 9457 problem+json.",
         lifespan=lifespan,
+        # "/v1/objects/" is an empty name, refused like any other bad name (404 problem), not
+        # redirected to the collection with the method kept (a DELETE sent to /v1/objects)
+        redirect_slashes=False,
     )
     app.state.cagenet = state
     install_problem_handlers(app)
@@ -147,6 +192,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         calibrations.router,
     ):
         app.include_router(router)
+    install_body_timeout(app, settings.body_timeout_s)  # before the metrics: see its docstring
     app.middleware("http")(state.metrics.middleware)
 
     page = static_dir()

@@ -4,6 +4,10 @@ The default pointer is read on every request (one small file), so a version prom
 worker or by ``cagenet train`` is served from the next request on, without a restart. If the newly
 named default fails its checks, the last default that loaded keeps being served and ``/readyz``
 says so: a damaged file never takes a robot cell down, and is never served.
+
+"The last default that loaded" is per worker: each one verifies the default it starts with, so a
+worker that has not served a prediction yet still has one to fall back on. A worker that has
+stayed idle while a newer default was promoted falls back to the older one it knows.
 """
 
 from __future__ import annotations
@@ -13,8 +17,9 @@ import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
+from pathlib import Path
 
-from app.errors import CorruptStoreError
+from app.errors import CagenetError, CorruptStoreError, CorruptVersionError
 from app.store import ModelStore
 from app.training.models import StoredPredictor, predictor_from_version
 
@@ -39,8 +44,17 @@ class PredictorCache:
         self.match_threads = match_threads
         self._loaded: OrderedDict[str, StoredPredictor] = OrderedDict()
         self._lock = threading.Lock()
-        self._last_good_default: str | None = None
-        self._refused: dict[str, str] = {}
+        self._refused: set[str] = set()  # what was logged as refused
+        self._last_good_default = self._verified_default()
+
+    def _verified_default(self) -> str | None:
+        """The default version if it passes its checks now (arrays hashed, not yet turned into a
+        predictor), else None: what this worker may fall back on before it has served anything."""
+        try:
+            return self.store.load(None).version
+        except CagenetError as error:  # not ready: /readyz and the requests report it
+            log.warning("the default model does not load at start: %s", self.describe(error))
+            return None
 
     def get(self, version: str | None) -> tuple[StoredPredictor, float]:
         """The predictor of ``version`` (None: the default) and the ms spent loading it (0 if cached).
@@ -49,23 +63,34 @@ class PredictorCache:
         """
         if version is not None:
             return self._get(version, as_default=False)
-        default = self.store.default_version()
-        if default is None:
-            # let the store raise its own NoDefaultModelError with its message
-            self.store.load(None)
-        assert default is not None
+        predictor, load_ms, _ = self._get_default()
+        return predictor, load_ms
+
+    def _get_default(self) -> tuple[StoredPredictor, float, str | None]:
+        """:meth:`get` of the default, and why the last good default is served instead (None: it is not).
+
+        A damaged pointer file is refused like a damaged default version.
+        """
+        default: str | None = None
         try:
-            found = self._get(default, as_default=True)
+            default = self.store.default_version()
+            if default is None:
+                # let the store raise its own NoDefaultModelError with its message
+                self.store.load(None)
+            assert default is not None
+            predictor, load_ms = self._get(default, as_default=True)
         except CorruptStoreError as error:
             fallback = self._last_good_default
             if fallback is None or fallback == default:
                 raise
-            self._refused[default] = str(error)
-            log.error("default %s refused (%s); still serving %s", default, error, fallback)
-            return self._get(fallback, as_default=False)
-        self._last_good_default = default
-        self._refused.pop(default, None)
-        return found
+            refused = "the default pointer" if default is None else f"default {default}"
+            if refused not in self._refused:  # once, not on every request
+                log.error("%s refused (%s); still serving %s", refused, error, fallback)
+                self._refused.add(refused)
+            predictor, load_ms = self._get(fallback, as_default=False)
+            return predictor, load_ms, f"{refused} refused ({self.describe(error)})"
+        self._last_good_default = predictor.version
+        return predictor, load_ms, None
 
     def _get(self, version: str, *, as_default: bool) -> tuple[StoredPredictor, float]:
         with self._lock:
@@ -94,12 +119,18 @@ class PredictorCache:
     def readiness(self) -> Readiness:
         """Ready when the default (or, after a refused default, the last good one) is loaded or loads."""
         try:
-            stored, _ = self.get(None)
+            stored, _, refusal = self._get_default()
         except Exception as error:  # readiness reports every failure; it never raises
-            return Readiness(False, None, f"{type(error).__name__}: {error}")
-        default = self.store.default_version()
-        if stored.version != default:
-            return Readiness(
-                True, stored.version, f"default {default} refused ({self._refused.get(str(default), '?')})"
-            )
-        return Readiness(True, stored.version, "default model loaded")
+            return Readiness(False, None, f"{type(error).__name__}: {self.describe(error)}")
+        return Readiness(True, stored.version, refusal or "default model loaded")
+
+    def describe(self, error: BaseException) -> str:
+        """``error`` for a remote reader: the damaged file by its name in the version, the store as
+        ``<store>``, never a server path."""
+        if isinstance(error, CorruptVersionError):
+            return f"model version {error.version} is refused: {Path(error.path).name}: {error.reason}"
+        text = str(error)
+        for form in sorted({str(self.store.root.resolve()), str(self.store.root)}, key=len, reverse=True):
+            if len(form) > 1:
+                text = text.replace(form, "<store>")
+        return text

@@ -10,6 +10,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match, Mount
 
 from app.errors import (
     CagenetError,
@@ -35,6 +36,7 @@ __all__ = ["PROBLEM_MEDIA_TYPE", "Problem", "ProblemError", "install_problem_han
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 TYPE_PREFIX = "urn:cagenet:problem:"
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
 log = logging.getLogger("cagenet.api")
 
 
@@ -100,6 +102,11 @@ def problem_for(error: CagenetError) -> tuple[int, str, str, dict[str, Any]]:
     return 500, "internal", "Internal error", {}
 
 
+# The 503s that pass by themselves (a lock held by a writer, a default not yet trained): the others
+# (a damaged version, no physics engine) stay until an operator acts, and a retry loop would only hide them
+_PASSING = (StoreBusyError, NoDefaultModelError)
+
+
 def _without_paths(detail: str, request: Request) -> str:
     """The core's messages name files for a local user; a remote caller gets no server paths."""
     settings = getattr(getattr(request.app.state, "cagenet", None), "settings", None)
@@ -119,7 +126,7 @@ def install_problem_handlers(app: FastAPI) -> None:
     async def _cagenet(request: Request, error: CagenetError) -> JSONResponse:
         status, slug, title, extra = problem_for(error)
         response = _response(status, slug, title, _without_paths(str(error), request), request, **extra)
-        if status == 503:
+        if isinstance(error, _PASSING):
             response.headers["Retry-After"] = "5"
         return response
 
@@ -148,6 +155,8 @@ def install_problem_handlers(app: FastAPI) -> None:
     async def _http(request: Request, error: StarletteHTTPException) -> JSONResponse:
         path = request.url.path
         known = {
+            # FastAPI's JSON body that is not text, a malformed multipart body
+            400: ("unparsable-body", "Request body cannot be parsed", str(error.detail)),
             404: ("not-found", "Not found", f"nothing at {path}: see /docs for the endpoints"),
             405: ("method-not-allowed", "Method not allowed", f"{request.method} is not allowed on {path}"),
         }
@@ -155,6 +164,9 @@ def install_problem_handlers(app: FastAPI) -> None:
         response = _response(error.status_code, slug, title, detail, request)
         if error.headers:
             response.headers.update(error.headers)
+        allowed = _allowed_methods(request) if error.status_code == 405 else []
+        if allowed:  # else the 405 is a mount's (static files), whose Allow is right
+            response.headers["Allow"] = ", ".join(allowed)
         return response
 
     @app.exception_handler(Exception)
@@ -162,6 +174,18 @@ def install_problem_handlers(app: FastAPI) -> None:
         # The traceback goes to the log, never to the client.
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return _response(500, "internal", "Internal error", "the service failed; see its log", request)
+
+
+def _allowed_methods(request: Request) -> list[str]:
+    """Every method some route takes on the request's path. Starlette's 405 names only the methods of
+    the first route that matched the path, and FastAPI has one route per operation; asking each route
+    whether it takes the path with each method needs nothing of how FastAPI nests included routers."""
+    routes = [route for route in request.app.router.routes if not isinstance(route, Mount)]
+    return [
+        method
+        for method in _METHODS
+        if any(route.matches({**request.scope, "method": method})[0] is Match.FULL for route in routes)
+    ]
 
 
 def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.core.geometry import MAX_COORDINATE_MM
 from app.core.vision.segment import Polarity
 
 __all__ = [
@@ -25,8 +26,15 @@ __all__ = [
     "TrainRequest",
 ]
 
-Point = tuple[float, float]
+# the core's bound (app.core.geometry), stated here so the OpenAPI document says it too
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_MM, le=MAX_COORDINATE_MM, allow_inf_nan=False)]
+# a list, not a tuple: strict validation (below) takes a JSON array for a list only
+Point = Annotated[list[Coordinate], Field(min_length=2, max_length=2)]
 MethodName = Literal["learned", "analytic", "both"]
+
+# JSON bodies are taken with JSON's types, as the OpenAPI document states them: pydantic's lax mode
+# would read true as the number 1 and "2" as 2. Form fields (text by nature) stay lax.
+_JSON_BODY = ConfigDict(extra="forbid", strict=True)
 
 
 class _Options(BaseModel):
@@ -47,6 +55,8 @@ class _Options(BaseModel):
 
 
 class CageJsonRequest(_Options):
+    model_config = _JSON_BODY
+
     polygon_mm: list[Point] = Field(
         min_length=3, description="simple polygon of the object's silhouette, mm, any orientation"
     )
@@ -92,7 +102,7 @@ class CageResult(BaseModel):
 
 
 class Hyperparameters(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = _JSON_BODY
 
     latent_k: int | None = Field(None, ge=1, le=64)
     mu: float | None = Field(None, ge=0, le=1e3, allow_inf_nan=False)
@@ -107,7 +117,7 @@ class Hyperparameters(BaseModel):
 
 
 class TrainRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = _JSON_BODY
 
     knowledge_base: Literal["paper", "extended"] = Field(
         "paper", description="the built-in knowledge base to start from"
@@ -134,7 +144,7 @@ class ModelList(BaseModel):
 
 
 class ViewUpload(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = _JSON_BODY
 
     polygon_mm: list[Point] = Field(min_length=3)
     probability: float | None = Field(None, gt=0, le=1, allow_inf_nan=False)
@@ -143,7 +153,7 @@ class ViewUpload(BaseModel):
 class ObjectUpload(BaseModel):
     """An object given by the top-down silhouettes of its resting poses."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = _JSON_BODY
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
     description: str = Field("", max_length=500)

@@ -28,6 +28,20 @@ class Settings(BaseSettings):
         None, description="when set, writes need 'Authorization: Bearer <token>'"
     )
     max_request_bytes: int = Field(DEFAULT_MAX_BYTES + 1_000_000, ge=1_000)
+    body_timeout_s: float = Field(
+        30.0,
+        gt=0,
+        le=3600,
+        description="a request whose body has not fully arrived this long after its headers is answered "
+        "408 and its connection closed (a slow client cannot hold a connection for ever)",
+    )
+    graceful_shutdown_s: int = Field(
+        8,
+        ge=1,
+        le=3600,
+        description="on SIGTERM or SIGINT, requests in flight get this long to finish before they are "
+        "cancelled; below docker stop's 10 s, so that the service still shuts down in order",
+    )
     max_image_bytes: int = Field(DEFAULT_MAX_BYTES, ge=100)
     max_image_pixels: int = Field(DEFAULT_MAX_PIXELS, ge=1)
     max_polygon_vertices: int = Field(20_000, ge=3)
@@ -114,6 +128,15 @@ class Settings(BaseSettings):
         if grid is not None and (min(grid) < 3 or grid[0] % 2 == 0 or grid[1] % 2 == 0):
             raise ValueError("grid must be nx ny nt with nx, ny odd and every size >= 3")
         return grid
+
+    @field_validator("api_token")
+    @classmethod
+    def _usable_token(cls, token: SecretStr | None) -> SecretStr | None:
+        # an empty or blank token (a template's unfilled variable) would lock every write behind a
+        # 401 no one can pass: refused at start, where the operator sees it
+        if token is not None and not token.get_secret_value().strip():
+            raise ValueError("api_token is empty: unset CAGENET_API_TOKEN for open writes, or give a token")
+        return token
 
     @property
     def resolved_results_dir(self) -> Path:

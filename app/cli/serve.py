@@ -6,6 +6,7 @@ import argparse
 import os
 import signal
 import sys
+from types import FrameType
 from typing import Any
 
 from app.cli.common import int_at_least
@@ -38,11 +39,19 @@ def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from app.api.settings import Settings
+    from app.api.threads import apply_thread_budget
 
     # glibc gives each of the thread pool's threads its own malloc arena, so a burst of concurrent
     # requests leaves a worker's RSS hundreds of MB above what it uses; two arenas keep it near its
     # working set. Worker processes read it at start (the serving process itself started already).
     os.environ.setdefault("MALLOC_ARENA_MAX", "2")
+    # glibc also raises its mmap threshold each time a large block is freed (up to 32 MiB), and with it
+    # the trim threshold to twice that, so the freed top of the heap is never given back: under mixed
+    # load two workers kept creeping up. A fixed threshold keeps the trim threshold at 128 KiB. At
+    # 1 MiB every g landscape (9 MB) is a fresh mmap, +10 ms on an exact caging set (38.7 -> 49 ms
+    # in-process); at 32 MiB they come from the heap, +1 ms, and the load test's 2,000 requests moved
+    # the workers' RSS by +35 MB (tests/hardening/test_load.py).
+    os.environ.setdefault("MALLOC_MMAP_THRESHOLD_", str(32 << 20))
     # The flags become the settings' variables so that every worker process reads the same ones.
     for flag, variable in (("host", "HOST"), ("port", "PORT"), ("workers", "WORKERS"), ("store", "STORE")):
         value = getattr(args, flag)
@@ -56,31 +65,58 @@ def run(args: argparse.Namespace) -> int:
         raise InvalidInputError(f"setting CAGENET_{where.upper()}: {first['msg']}") from None
     if not (settings.store / "versions").is_dir():
         raise InvalidInputError(f"no model store at {settings.store}: pass --store or set CAGENET_STORE")
+    apply_thread_budget(settings.workers)  # before uvicorn spawns the workers, which read it at start
     if settings.port != 0:
         check_port_free(
             settings.host, settings.port, what="service", hint="pick another with --port (or CAGENET_PORT)"
         )
     viewer = _start_viewer(settings) if getattr(args, "viewer", False) else None
-    if viewer is not None:
-        # uvicorn re-raises the signal that stopped it once it is done, under the handlers it found:
-        # with these the process lives on to stop the viewer (and exits 0) instead of dying at once
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: None)
+    # uvicorn re-raises the signal that stopped it once it is done, under the handlers it found: with
+    # the default one a single-process service would die of its SIGTERM (exit -15) after draining, and
+    # skip stopping the viewer. This one ends the process through the `finally` below, with exit 0, and
+    # also stops a service that is still starting, before uvicorn listens for signals itself.
+    previous = {sig: signal.signal(sig, _exit_cleanly) for sig in (signal.SIGINT, signal.SIGTERM)}
+    options: dict[str, Any] = {
+        "factory": True,
+        "host": settings.host,
+        "port": settings.port,
+        "workers": settings.workers,
+        "log_level": args.log_level,
+        "proxy_headers": False,
+        "timeout_keep_alive": 5,
+        "timeout_graceful_shutdown": settings.graceful_shutdown_s,
+    }
     try:
-        uvicorn.run(
-            "app.api:create_app",
-            factory=True,
-            host=settings.host,
-            port=settings.port,
-            workers=settings.workers,
-            log_level=args.log_level,
-            proxy_headers=False,
-            timeout_keep_alive=5,
-        )
+        if settings.workers == 1:
+            uvicorn.run("app.api:create_app", **options)
+        else:
+            _supervise(uvicorn.Config("app.api:create_app", **options))
     finally:
         if viewer is not None:
             viewer.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0
+
+
+def _exit_cleanly(signum: int, _: FrameType | None) -> None:
+    raise SystemExit(0)
+
+
+def _supervise(config: Any) -> None:
+    """What ``uvicorn.run`` does with several workers, except that the listening socket closes when
+    the workers are told to stop. uvicorn's supervisor keeps its copy open until it exits: the port
+    then still accepts connections that no worker will ever take, so a client hangs (and is reset at
+    the end) instead of being refused and trying another replica."""
+    from uvicorn.supervisors import Multiprocess
+
+    class Supervisor(Multiprocess):
+        def terminate_all(self) -> None:
+            for sock in self.sockets:
+                sock.close()
+            super().terminate_all()
+
+    Supervisor(config, sockets=[config.bind_socket()]).run()
 
 
 def _start_viewer(settings: Any) -> Any:

@@ -50,9 +50,9 @@ def test_a_damaged_default_at_start_is_not_ready(make_client: MakeClient, store:
     client = make_client()
     r = client.get("/readyz")
     assert r.status_code == 503 and not r.json()["ready"] and "sha256" in r.json()["detail"]
-    assert_problem(
-        client.post("/v1/cages", json={"polygon_mm": RECTANGLE, "method": "learned"}), 503, "corrupt-model"
-    )
+    refused = client.post("/v1/cages", json={"polygon_mm": RECTANGLE, "method": "learned"})
+    assert_problem(refused, 503, "corrupt-model")
+    assert "retry-after" not in refused.headers  # damage does not pass by itself: no retry loop
 
 
 def test_delete_rules(client: TestClient) -> None:

@@ -80,6 +80,13 @@ def test_settings_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
         Settings()
 
 
+@pytest.mark.parametrize("blank", ["", "   "])
+def test_an_empty_token_is_refused_at_start(monkeypatch: pytest.MonkeyPatch, blank: str) -> None:
+    monkeypatch.setenv("CAGENET_API_TOKEN", blank)
+    with pytest.raises(ValueError, match="api_token is empty"):
+        Settings()
+
+
 def test_concurrent_requests_run_on_a_thread_safe_numba_layer(client: TestClient) -> None:
     """Requests run in a thread pool; numba's workqueue layer aborts on concurrent parallel launches."""
     from concurrent.futures import ThreadPoolExecutor

@@ -12,12 +12,10 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import re
 import struct
 import subprocess
 import sys
 from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -35,7 +33,14 @@ from app.client import (
 )
 from app.errors import SeveralObjectsError
 from app.pipeline import CageRequest, Method, run_cage
-from tests.live import LiveServer, free_port, live_server
+from tests.live import (
+    LiveServer,
+    clients_on_two_workers,
+    free_port,
+    live_server,
+    on_the_same_worker,
+    requests_served,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 SHARED = ROOT / ".." / "shared" / "data"
@@ -380,54 +385,6 @@ def test_writes_need_the_token(tmp_path: Path) -> None:
 # two workers
 
 
-def _requests_served(metrics: str, route: str, method: str) -> float:
-    """Requests with status 200 on ``route`` counted by the worker that answered ``metrics``."""
-    total = 0.0
-    for line in metrics.splitlines():
-        match = re.fullmatch(r"cagenet_http_requests_total\{(.*)\} (\S+)", line)
-        if match is None:
-            continue
-        labels = dict(re.findall(r'(\w+)="([^"]*)"', match.group(1)))
-        if labels == {"route": route, "method": method, "status": "200"}:
-            total += float(match.group(2))
-    return total
-
-
-def _health_count(client: CagenetClient) -> float:
-    return _requests_served(client.metrics(), "/healthz", "GET")
-
-
-def _on_the_same_worker(a: CagenetClient, b: CagenetClient) -> bool:
-    """Whether the kept-alive connections of ``a`` and ``b`` reach one worker: a request through ``a``
-    shows in the counters ``b`` reads exactly when they do."""
-    before = _health_count(b)
-    a.health()
-    return _health_count(b) == before + 1
-
-
-@contextmanager
-def clients_on_two_workers(server: LiveServer) -> Iterator[tuple[CagenetClient, CagenetClient]]:
-    """Two clients whose connections are held by different workers. Each client keeps one connection
-    alive (uvicorn keeps an idle one 5 s) and the kernel hands a new connection to either worker, so
-    a few clients are enough to find one on each."""
-    opened: list[CagenetClient] = []
-    try:
-        first = server.client()
-        opened.append(first)
-        first.health()
-        for _ in range(40):
-            other = server.client()
-            opened.append(other)
-            other.health()
-            if not _on_the_same_worker(first, other):
-                yield first, other
-                return
-        pytest.fail("40 connections all went to one worker: is --workers 2 in effect?")
-    finally:
-        for c in opened:
-            c.close()
-
-
 async def _concurrent_cages(url: str, n: int) -> list[dict[str, Any]]:
     async with AsyncCagenetClient(url, timeout=120.0) as cagenet:
         methods: list[Method] = ["analytic", "learned", "both"]
@@ -452,12 +409,12 @@ def test_two_workers_share_results_and_the_default(tmp_path: Path) -> None:
 
         with clients_on_two_workers(server) as (a, b):
             doc = a.cage_polygon(MUG, method="analytic")
-            gets_b = _requests_served(b.metrics(), "/v1/cages/{result_id}", "GET")
+            gets_b = requests_served(b.metrics(), "/v1/cages/{result_id}", "GET")
             assert b.get_cage(doc["id"]) == doc  # computed by a's worker, read from the shared folder
-            assert _requests_served(b.metrics(), "/v1/cages/{result_id}", "GET") == gets_b + 1
+            assert requests_served(b.metrics(), "/v1/cages/{result_id}", "GET") == gets_b + 1
             assert min(_png_size(b.plot_png(doc["id"]))) >= 200  # redrawn from the document
             assert a.get_cage(doc["id"]) == doc
-            assert not _on_the_same_worker(a, b)  # the connections stayed where they were
+            assert not on_the_same_worker(a, b)  # the connections stayed where they were
 
         with server.client() as trainer:
             version = trainer.train("paper")["version"]
@@ -467,7 +424,7 @@ def test_two_workers_share_results_and_the_default(tmp_path: Path) -> None:
             for c in (a, b):
                 assert c.ready()["model_version"] == version
                 assert c.cage_polygon(SQUARE, method="learned")["model_version"] == version
-            assert not _on_the_same_worker(a, b)
+            assert not on_the_same_worker(a, b)
 
 
 def test_an_unreachable_server_is_a_connection_error() -> None:

@@ -148,7 +148,7 @@ def _links(result_id: str, outcome_doc: dict[str, Any]) -> dict[str, str]:
     response_model=CageResult,
     summary="Caging set and pin configurations of the object in an image, or of a polygon",
     openapi_extra={"requestBody": CAGE_REQUEST_BODY},
-    responses=problem_responses(400, 401, 404, 413, 415, 422, 503),
+    responses=problem_responses(400, 404, 413, 415, 422, 503),
 )
 async def create_cage(request: Request) -> dict[str, Any]:
     state = service_state(request)

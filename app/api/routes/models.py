@@ -2,18 +2,19 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, Depends, Request, Response
 
-from app.api.auth import require_writer
+from app.api.auth import TokenFirstRoute, require_writer
 from app.api.problems import ProblemError, problem_responses
 from app.api.schemas import ModelInfo, ModelList, TrainRequest
 from app.api.state import ServiceState, service_state
 from app.errors import CorruptVersionError
 from app.store import VersionInfo, validate_version_name
 
-router = APIRouter(prefix="/v1/models", tags=["models"])
+router = APIRouter(prefix="/v1/models", tags=["models"], route_class=TokenFirstRoute)
 
 
 def _info(info: VersionInfo, *, full: bool = False) -> dict[str, Any]:
@@ -57,9 +58,38 @@ def list_models(request: Request) -> dict[str, Any]:
     return {"default": default, "versions": [_info(i) for i in infos]}
 
 
-@router.get("/{version}", response_model=ModelInfo, responses=problem_responses(404, 422))
+def _refused(error: CorruptVersionError, status: int) -> ProblemError:
+    """The problem of a version that fails its checks, naming the file and the damage (not the
+    server's path to it)."""
+    file = Path(error.path).name
+    return ProblemError(
+        status,
+        "corrupt-model",
+        "Model version refused",
+        f"model version {error.version} is refused: {file}: {error.reason}",
+        version=error.version,
+        file=file,
+        reason=error.reason,
+    )
+
+
+@router.get(
+    "/{version}",
+    response_model=ModelInfo,
+    responses=problem_responses(404, 422, 503),
+    description="503 `corrupt-model` when the version fails its checks (a damaged or edited file): "
+    "the problem names the file and the damage. The version is then never served; the listing shows "
+    "it with `valid: false` once its manifest or size gives it away.",
+)
 def get_model(version: str, request: Request) -> dict[str, Any]:
-    return _info(_find(service_state(request), version), full=True)
+    state = service_state(request)
+    info = _find(state, version)
+    try:
+        # the listing reads manifests only; one version's page checks every byte, as serving it would
+        state.store.load(version)
+    except CorruptVersionError as error:
+        raise _refused(error, 503) from None
+    return _info(info, full=True)
 
 
 def _train(state: ServiceState, body: TrainRequest) -> str:
@@ -84,7 +114,7 @@ def _train(state: ServiceState, body: TrainRequest) -> str:
     response_model=ModelInfo,
     status_code=201,
     dependencies=[Depends(require_writer)],
-    responses=problem_responses(401, 403, 409, 422, 503),
+    responses=problem_responses(400, 401, 403, 409, 422, 503),
     summary="Train a new version on the knowledge base (built-in set plus uploaded objects)",
 )
 def train(body: TrainRequest, request: Request, response: Response) -> dict[str, Any]:
@@ -106,7 +136,7 @@ def promote(version: str, request: Request) -> dict[str, Any]:
     try:
         state.store.set_default(version)  # verifies the version in full first
     except CorruptVersionError as error:
-        raise ProblemError(409, "corrupt-model", "Model version refused", str(error)) from None
+        raise _refused(error, 409) from None
     return _info(_find(state, version))
 
 

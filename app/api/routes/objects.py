@@ -204,7 +204,7 @@ async def _parse_upload(request: Request, state: ServiceState) -> tuple[str, str
     openapi_extra={"requestBody": OBJECT_REQUEST_BODY},
     responses={
         202: {"model": ObjectInfo, "description": "labelling continues as a job"},
-        **problem_responses(401, 403, 409, 413, 415, 422, 503),
+        **problem_responses(400, 401, 403, 409, 413, 415, 422, 503),
     },
     summary="Add an object (mesh or silhouette polygons) to the knowledge base and label its views",
 )
