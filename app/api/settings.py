@@ -74,6 +74,13 @@ class Settings(BaseSettings):
         le=64,
         description="threads for one prediction's shape-context matches (latency; same result)",
     )
+    compute_slots: int = Field(
+        2,
+        ge=1,
+        le=256,
+        description="caging computations (POST /v1/cages, plots) one worker runs at once; more wait "
+        "their turn, so a burst neither splits the cores into slivers nor multiplies the memory held",
+    )
     label_workers: int = Field(1, ge=1, le=64, description="processes for knowledge-base labels")
     sync_label_seconds: float = Field(
         3.0,

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, cast
+from typing import Any, TypeVar, cast
 
+import anyio
 from fastapi import Request
 
 from app.api.jobs import JobRegistry
@@ -16,6 +18,8 @@ from app.api.settings import Settings
 from app.store import ModelStore, ObjectStore
 
 __all__ = ["ServiceState", "service_state"]
+
+T = TypeVar("T")
 
 
 @dataclass
@@ -30,6 +34,13 @@ class ServiceState:
     # uploaded objects labelled by this worker: name -> (sha256 of the file, summary of its views)
     labelled: dict[str, tuple[str, list[dict[str, Any]]]] = field(default_factory=dict)
     labelled_lock: threading.Lock = field(default_factory=threading.Lock)
+    _compute: anyio.CapacityLimiter | None = None
+
+    async def compute(self, function: Callable[..., T], *args: Any) -> T:
+        """``function(*args)`` in a thread, once one of the worker's ``compute_slots`` is free."""
+        if self._compute is None:  # made here: anyio needs the running event loop to make one
+            self._compute = anyio.CapacityLimiter(self.settings.compute_slots)
+        return await anyio.to_thread.run_sync(function, *args, limiter=self._compute)
 
     @classmethod
     def from_settings(cls, settings: Settings) -> ServiceState:

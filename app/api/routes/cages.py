@@ -6,7 +6,6 @@ import uuid
 from typing import Any
 
 from fastapi import APIRouter, Request, Response
-from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 
 from app.api.bodies import invalid, json_body, media_type, validated
@@ -165,7 +164,7 @@ async def create_cage(request: Request) -> dict[str, Any]:
             "send multipart/form-data (an image) or application/json (a polygon), "
             f"not {content_type or 'nothing'}",
         )
-    outcome: CageOutcome = await run_in_threadpool(run_cage, cage_request, state.predictors.get)
+    outcome: CageOutcome = await state.compute(run_cage, cage_request, state.predictors.get)
     result_id = uuid.uuid4().hex
     doc = outcome.document
     doc["id"] = result_id
@@ -200,10 +199,17 @@ def get_cage(result_id: str, request: Request) -> dict[str, Any]:
     responses={200: {"content": {"image/png": {}}}, **problem_responses(404, 409)},
     summary="The caging set over the g landscape, and the object between its pins",
 )
-def get_plot(result_id: str, request: Request) -> Response:
+async def get_plot(result_id: str, request: Request) -> Response:
+    state = service_state(request)
+    png = await state.compute(_plot, state, result_id)
+    return Response(png, media_type="image/png", headers={"Cache-Control": "private, max-age=3600"})
+
+
+def _plot(state: ServiceState, result_id: str) -> bytes:
+    """The PNG of a recent result; recomputing its exact set when this worker no longer holds it is
+    a caging computation, so it runs in a compute slot like one."""
     from app.plotting import render_caging_png
 
-    state = service_state(request)
     outcome = state.results.outcome(result_id)
     if outcome is None or outcome.result is None:
         doc = state.results.document(result_id)
@@ -219,5 +225,5 @@ def get_plot(result_id: str, request: Request) -> Response:
         # Another worker (or an older request) computed it: recompute the exact set from the document.
         outcome = recompute_exact(doc)
     assert outcome.result is not None
-    png = render_caging_png(outcome.result, outcome.pins)
-    return Response(png, media_type="image/png", headers={"Cache-Control": "private, max-age=3600"})
+    png: bytes = render_caging_png(outcome.result, outcome.pins)
+    return png
