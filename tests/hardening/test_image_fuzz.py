@@ -48,6 +48,7 @@ from app.core.vision.decode import MAX_JPEG_SCANS
 from app.core.vision.pipeline import image_silhouette
 from app.errors import CagenetError
 from tests.live import ROOT, live_server
+from tests.mutations import mutate
 
 U8 = NDArray[np.uint8]
 
@@ -555,30 +556,6 @@ def with_size(data: bytes, width: int, height: int) -> bytes:
     return bytes(out)
 
 
-def mutate(data: bytes, mutations: list[tuple[str, int, bytes]]) -> bytes:
-    out = bytearray(data)
-    for kind, position, blob in mutations:
-        if not out:
-            break
-        i = position % len(out)
-        if kind == "truncate":
-            del out[i:]
-        elif kind == "flip":
-            out[i] ^= 1 << (blob[0] % 8)
-        elif kind == "insert":
-            out[i:i] = blob
-        elif kind == "overwrite":
-            out[i : i + len(blob)] = blob
-        else:
-            del out[i : i + len(blob)]
-    return bytes(out)
-
-
-SIDES = st.sampled_from(
-    [0, 1, 2, 13, 14, 15, 40, 119, 120, 121, 159, 160, 161, 401, 5000, 65535]
-) | st.integers(0, 2**32 - 1)
-# mostly around the plate (50..110, 40..80 px), some cutting it, some outside the image
-ROIS = st.tuples(st.integers(0, 60), st.integers(0, 50), st.integers(0, 170), st.integers(0, 130))
 MUTATIONS = st.lists(
     st.tuples(
         st.sampled_from(["truncate", "flip", "flip", "insert", "overwrite", "delete"]),
@@ -587,6 +564,11 @@ MUTATIONS = st.lists(
     ),
     max_size=4,
 )
+SIDES = st.sampled_from(
+    [0, 1, 2, 13, 14, 15, 40, 119, 120, 121, 159, 160, 161, 401, 5000, 65535]
+) | st.integers(0, 2**32 - 1)
+# mostly around the plate (50..110, 40..80 px), some cutting it, some outside the image
+ROIS = st.tuples(st.integers(0, 60), st.integers(0, 50), st.integers(0, 170), st.integers(0, 130))
 
 
 def core_outcome(data: bytes, roi: tuple[int, int, int, int] | None = None) -> str:

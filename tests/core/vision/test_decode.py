@@ -32,6 +32,7 @@ from app.core.vision.decode import (
     sniff_format,
 )
 from app.errors import ImageDecodeError, ImageError, ImageTooLargeError, UnsupportedImageTypeError
+from tests.mutations import mutate
 
 U8 = NDArray[np.uint8]
 
@@ -752,25 +753,6 @@ MUTATIONS = st.lists(
     min_size=1,
     max_size=4,
 )
-
-
-def mutate(data: bytes, mutations: list[tuple[str, int, bytes]]) -> bytes:
-    out = bytearray(data)
-    for kind, position, blob in mutations:
-        if not out:
-            break
-        i = position % len(out)
-        if kind == "truncate":
-            del out[i:]
-        elif kind == "flip":
-            out[i] ^= blob[0] or 0x01
-        elif kind == "insert":
-            out[i:i] = blob
-        elif kind == "overwrite":
-            out[i : i + len(blob)] = blob
-        else:
-            del out[i : i + len(blob)]
-    return bytes(out)
 
 
 @settings(max_examples=300, deadline=None)
