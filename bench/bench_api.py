@@ -28,17 +28,13 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
-import os
-import shutil
-import signal
-import socket
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager, suppress
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,7 +44,8 @@ if str(ROOT) not in sys.path:
 
 import tables  # noqa: E402  (bench/tables.py: run as a script, bench/ is on sys.path)
 
-from app.client import AsyncCagenetClient, CagenetClient, CagenetClientError, Method  # noqa: E402
+from app.client import AsyncCagenetClient, CagenetClientError, Method  # noqa: E402
+from tests.live import live_server  # noqa: E402
 from tests.measure import percentile, process_rss  # noqa: E402
 
 WIDTH, HEIGHT = 640, 480
@@ -58,7 +55,6 @@ BAR_BOTH_P50_MS = 150.0
 BAR_BOTH_2W_C8_RPS = 20.0
 BAR_RSS_GROWTH_MB = 50.0
 RSS_FIRST = 100
-START_TIMEOUT_S = 120.0
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -95,65 +91,11 @@ class Server:
     requests: int = 0  # POST /v1/cages sent so far
 
 
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port: int = probe.getsockname()[1]
-        return port
-
-
-def _stop(process: subprocess.Popen[bytes]) -> None:
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        try:
-            os.killpg(process.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            process.wait(15.0)
-            break
-        except subprocess.TimeoutExpired:
-            continue
-    with suppress(ProcessLookupError):  # workers that outlived the supervisor
-        os.killpg(process.pid, signal.SIGKILL)
-
-
 @contextmanager
 def serve(folder: Path, workers: int, settings: dict[str, str]) -> Iterator[Server]:
-    store = folder / f"store-{workers}w"
-    shutil.copytree(
-        ROOT / "model_store", store, ignore=shutil.ignore_patterns(".results", "store.lock", ".tmp-*")
-    )
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CAGENET_")}
-    env |= {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"} | settings
-    port = _free_port()
-    log = folder / f"server-{workers}w.log"
-    with log.open("wb") as out:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--workers", str(workers)]
-            + ["--store", str(store), "--log-level", "warning"],
-            cwd=ROOT,
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-        )
-    try:
-        with CagenetClient(f"http://127.0.0.1:{port}") as client:
-            deadline = time.monotonic() + START_TIMEOUT_S
-            while process.poll() is None:
-                try:
-                    if client.ready()["ready"]:
-                        break
-                except CagenetClientError:
-                    if time.monotonic() > deadline:
-                        raise
-                time.sleep(0.1)
-        if process.poll() is not None:
-            raise SystemExit(f"the {workers}-worker server exited:\n{log.read_text(errors='replace')}")
-        yield Server(workers, f"http://127.0.0.1:{port}", process, log)
-    finally:
-        _stop(process)
+    """The suites' live server (tests/live.py), in its own folder per worker count."""
+    with live_server(folder / f"{workers}w", workers=workers, env=settings) as live:
+        yield Server(workers, live.url, live.process, live.log)
 
 
 # ---------------------------------------------------------------------------------------------------
