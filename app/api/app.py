@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -168,8 +169,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
-        yield
-        state.jobs.shutdown()
+        # What the worker holds from its start (modules, the model) lives as long as it does: frozen,
+        # the collector never walks it again, so a full collection costs a few ms instead of ~100.
+        gc.collect()
+        gc.freeze()
+        try:
+            yield
+        finally:
+            gc.unfreeze()  # several apps in one process (tests): theirs are collectable again
+            state.jobs.shutdown()
 
     app = FastAPI(
         title="cagenet",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import struct
 import zlib
 from pathlib import Path
@@ -112,6 +113,26 @@ def test_results_are_bounded(make_client: MakeClient, tmp_path: Path) -> None:
     # an older result is still served and plotted (recomputed from its document)
     assert client.get(f"/v1/cages/{ids[1]}").status_code == 200
     assert client.get(f"/v1/cages/{ids[1]}/plot.png").content.startswith(b"\x89PNG")
+
+
+def test_a_plot_leaves_no_figure_for_the_collector(client: TestClient) -> None:
+    """A matplotlib figure is cyclic garbage once drawn; left to the collector's schedule, tens of them
+    piled up in a worker under load (+150 MB). The route collects it before answering."""
+    result_id = client.post("/v1/cages", json={"polygon_mm": RECTANGLE, "method": "analytic"}).json()["id"]
+    assert client.get(f"/v1/cages/{result_id}/plot.png").status_code == 200  # matplotlib imported
+    gc.collect()
+    assert client.get(f"/v1/cages/{result_id}/plot.png").status_code == 200
+    left = gc.collect()
+    assert left < 2_000, f"{left:,} unreachable objects after a plot (a figure is ~10,000)"
+
+
+def test_the_workers_start_up_objects_are_frozen_while_it_serves(make_client: MakeClient) -> None:
+    # what makes the collection after a plot cheap (a few ms instead of ~100)
+    gc.unfreeze()
+    client = make_client()
+    assert gc.get_freeze_count() > 10_000
+    client.__exit__(None, None, None)
+    assert gc.get_freeze_count() == 0
 
 
 def test_a_stored_document_recomputes_to_the_same_result(client: TestClient) -> None:

@@ -12,7 +12,9 @@ goes on. It proves:
   of what it was after a warm-up of ``WARM_UP`` requests of the same mix, a training included. The
   warm-up is long because the workers climb for a while: by ~200 MB over the first few hundred
   requests, by a few tens more until about a thousand (more threads of the pool have run a request
-  at once, each keeping its buffers), then stay level within a few tens of MB.
+  at once, each keeping its buffers), then stay level within a few tens of MB. (The plots'
+  matplotlib figures, cyclic garbage, once waited for the collector's own schedule: +154 MB in
+  one CI run; the plot route now collects them.)
 
 The load comes from this process (app.client's async client), which shares the machine's cores with
 the server; latencies are therefore reported, not asserted.
@@ -184,11 +186,12 @@ def worker_pids(server: LiveServer) -> list[int]:
     return sorted(found)
 
 
-def workers_rss_mb(server: LiveServer) -> float:
+def workers_rss_mb(server: LiveServer) -> list[float]:
+    """Each worker's resident memory, in MB."""
     sizes = process_rss(server.process.pid)
     pids = worker_pids(server)
     assert len(pids) == 2, f"expected 2 workers under {server.process.pid}, found {pids}"
-    return sum(sizes.get(pid, 0) for pid in pids) / 2**20
+    return [sizes.get(pid, 0) / 2**20 for pid in pids]
 
 
 @pytest.mark.slow
@@ -206,20 +209,22 @@ def test_load_mixed_with_a_training_run(tmp_path: Path) -> None:
         warm_up.insert(len(warm_up) // 2, TRAIN)
         asyncio.run(load(server.url, warm_up, run, seed=1))
         assert run.errors == [], f"warm-up: {run.errors[:5]}\n{server.log_tail()}"
-        rss_before = workers_rss_mb(server)
+        each_before = workers_rss_mb(server)
         workers_before = worker_pids(server)
         run.latencies_s.clear()
 
         wall_s = asyncio.run(load(server.url, kinds, run, seed=2))
-        rss_after = workers_rss_mb(server)
+        each_after = workers_rss_mb(server)
         workers = worker_pids(server)
         log = server.log_tail()
 
     answered = sum(len(v) for v in run.latencies_s.values())
+    rss_before, rss_after = sum(each_before), sum(each_after)
+    each = ", ".join(f"{a:.0f} -> {b:.0f}" for a, b in zip(each_before, each_after, strict=True))
     print(
         f"\n{answered:,} answers, {len(run.errors)} errors in {wall_s:.1f} s at concurrency "
         f"{CONCURRENCY} ({answered / wall_s:.0f} req/s); workers' RSS {rss_before:.0f} MB after the "
-        f"warm-up, {rss_after:.0f} MB after the run ({rss_after - rss_before:+.0f} MB)\n"
+        f"warm-up, {rss_after:.0f} MB after the run ({rss_after - rss_before:+.0f} MB; each: {each})\n"
     )
     print("| kind | count | p50 ms | p99 ms | max ms |\n|---|---|---|---|---|")
     for kind in [*MIX, TRAIN]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import uuid
 from typing import Any
 
@@ -226,4 +227,8 @@ def _plot(state: ServiceState, result_id: str) -> bytes:
         outcome = recompute_exact(doc)
     assert outcome.result is not None
     png: bytes = render_caging_png(outcome.result, outcome.pins)
+    # A matplotlib figure is ~10,000 objects in reference cycles, promoted to the oldest generation
+    # while it is drawn; left to the collector's own schedule, tens of figures (~6 MB each) wait for
+    # a full collection. Collecting here is ~3 ms, the worker's start-up objects being frozen.
+    gc.collect()
     return png
