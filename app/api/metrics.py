@@ -41,6 +41,15 @@ class Metrics:
         )
         self.results = Gauge("cagenet_results_cached", "results held in memory", registry=self.registry)
         self.in_flight = Gauge("cagenet_http_in_flight", "requests being served", registry=self.registry)
+        self.heap_trims = Histogram(
+            "cagenet_heap_trim_seconds",
+            "malloc_trim calls that gave freed heap back to the system, and their time",
+            buckets=(0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1),
+            registry=self.registry,
+        )
+
+    def observe_trim(self, seconds: float) -> None:
+        self.heap_trims.observe(seconds)
 
     def observe_stages(self, timings_ms: dict[str, float]) -> None:
         for stage, ms in timings_ms.items():

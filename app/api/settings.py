@@ -74,6 +74,13 @@ class Settings(BaseSettings):
         le=64,
         description="threads for one prediction's shape-context matches (latency; same result)",
     )
+    heap_trim_interval_s: float = Field(
+        1.0,
+        ge=0,
+        le=3600,
+        description="when a worker falls idle, malloc_trim (glibc: freed heap back to the system) at "
+        "most once per this many seconds; 0 turns it off",
+    )
     compute_slots: int = Field(
         2,
         ge=1,

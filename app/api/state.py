@@ -10,6 +10,7 @@ from typing import Any, TypeVar, cast
 import anyio
 from fastapi import Request
 
+from app.api.heap import HeapTrimmer
 from app.api.jobs import JobRegistry
 from app.api.metrics import Metrics
 from app.api.predictors import PredictorCache
@@ -31,20 +32,29 @@ class ServiceState:
     results: ResultCache
     jobs: JobRegistry
     metrics: Metrics
+    heap: HeapTrimmer = field(default_factory=lambda: HeapTrimmer(0.0))
     # uploaded objects labelled by this worker: name -> (sha256 of the file, summary of its views)
     labelled: dict[str, tuple[str, list[dict[str, Any]]]] = field(default_factory=dict)
     labelled_lock: threading.Lock = field(default_factory=threading.Lock)
     _compute: anyio.CapacityLimiter | None = None
+    _computing: int = 0  # only the event loop's thread changes it
 
     async def compute(self, function: Callable[..., T], *args: Any) -> T:
         """``function(*args)`` in a thread, once one of the worker's ``compute_slots`` is free."""
         if self._compute is None:  # made here: anyio needs the running event loop to make one
             self._compute = anyio.CapacityLimiter(self.settings.compute_slots)
-        return await anyio.to_thread.run_sync(function, *args, limiter=self._compute)
+        self._computing += 1  # running or waiting for a slot
+        try:
+            return await anyio.to_thread.run_sync(function, *args, limiter=self._compute)
+        finally:
+            self._computing -= 1
+            if self._computing == 0:
+                self.heap.when_idle(lambda: self._computing == 0)
 
     @classmethod
     def from_settings(cls, settings: Settings) -> ServiceState:
         store = ModelStore(settings.store)
+        metrics = Metrics()
         return cls(
             settings=settings,
             store=store,
@@ -54,7 +64,8 @@ class ServiceState:
                 settings.recent_results, settings.resolved_results_dir, outcomes=settings.recent_outcomes
             ),
             jobs=JobRegistry(folder=settings.resolved_results_dir / "jobs"),
-            metrics=Metrics(),
+            metrics=metrics,
+            heap=HeapTrimmer(settings.heap_trim_interval_s, observe=metrics.observe_trim),
         )
 
 

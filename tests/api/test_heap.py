@@ -1,0 +1,111 @@
+"""A worker hands its freed heap back (malloc_trim) when it falls idle, at most once per interval."""
+
+from __future__ import annotations
+
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import pytest
+
+from app.api.heap import HeapTrimmer, malloc_trim
+from app.api.routes import cages
+from app.pipeline import run_cage
+from tests.api.conftest import RECTANGLE, MakeClient
+
+
+class FakeTrim:
+    def __init__(self) -> None:
+        self.calls: list[int] = []
+
+    def __call__(self, pad: int) -> int:
+        self.calls.append(pad)
+        return 1
+
+
+def test_a_trim_runs_in_its_own_thread_at_most_once_per_interval() -> None:
+    trim, seen = FakeTrim(), list[float]()
+    trimmer = HeapTrimmer(0.3, trim=trim, observe=seen.append)
+    first = trimmer.when_idle()
+    assert first is not None and first is not threading.current_thread()
+    first.join()
+    assert trim.calls == [0] and len(seen) == 1 and seen[0] >= 0
+    # idle again within the interval: the trim waits for the interval's end
+    started = time.monotonic()
+    second = trimmer.when_idle()
+    assert second is not None
+    assert trimmer.when_idle() is None, "one is scheduled already"
+    second.join()
+    assert time.monotonic() - started >= 0.25
+    assert trimmer.trims == 2 and len(seen) == 2
+
+
+def test_a_worker_busy_again_when_the_interval_ends_is_not_trimmed() -> None:
+    trim = FakeTrim()
+    trimmer = HeapTrimmer(0.2, trim=trim)
+    first = trimmer.when_idle()
+    assert first is not None
+    first.join()
+    later = trimmer.when_idle(still_idle=lambda: False)
+    assert later is not None
+    later.join()
+    assert trim.calls == [0], "busy: no trim"
+    again = trimmer.when_idle()  # the next idle moment schedules anew
+    assert again is not None
+    again.join()
+    assert trim.calls == [0, 0]
+
+
+def test_off_when_the_interval_is_zero_or_the_c_library_has_no_trim() -> None:
+    trim = FakeTrim()
+    assert HeapTrimmer(0.0, trim=trim).when_idle() is None
+    assert trim.calls == []
+    no_trim = HeapTrimmer(1.0, trim=None)
+    no_trim._trim = None  # as on musl or macOS
+    assert not no_trim.enabled and no_trim.when_idle() is None
+
+
+def test_glibc_has_malloc_trim() -> None:
+    trim = malloc_trim()
+    if trim is None:
+        pytest.skip("this C library has no malloc_trim (not glibc)")
+    assert trim(0) in (0, 1)  # 1: memory was released
+
+
+def test_the_worker_trims_only_once_no_computation_runs_or_waits(
+    make_client: MakeClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    idle_at: list[int] = []
+
+    def held(*args: Any) -> Any:
+        time.sleep(0.3)  # the three overlap: one runs, two wait for the slot
+        return run_cage(*args)
+
+    monkeypatch.setattr(cages, "run_cage", held)
+    client = make_client(compute_slots=1)
+    state = client.app.state.cagenet  # type: ignore[attr-defined]
+
+    def when_idle(still_idle: Any) -> None:
+        idle_at.append(state._computing)
+
+    monkeypatch.setattr(state.heap, "when_idle", when_idle)
+    body = {"polygon_mm": RECTANGLE, "method": "analytic"}
+    with ThreadPoolExecutor(3) as pool:
+        answers = [pool.submit(client.post, "/v1/cages", json=body) for _ in range(3)]
+        assert all(a.result().status_code == 200 for a in answers)
+    assert idle_at == [0], f"one trim, after the last of three computations: {idle_at}"
+    assert client.get("/healthz").status_code == 200
+    assert idle_at == [0], "a read is no computation"
+
+
+def test_the_trims_are_in_the_metrics(make_client: MakeClient) -> None:
+    client = make_client(heap_trim_interval_s=0.001)
+    state = client.app.state.cagenet  # type: ignore[attr-defined]
+    if not state.heap.enabled:
+        pytest.skip("this C library has no malloc_trim (not glibc)")
+    assert client.post("/v1/cages", json={"polygon_mm": RECTANGLE, "method": "analytic"}).status_code == 200
+    deadline = time.monotonic() + 5
+    while state.heap.trims == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert "cagenet_heap_trim_seconds_count 1.0" in client.get("/metrics").text
