@@ -8,7 +8,9 @@
 2. Resident memory of the server (the uvicorn process and its worker processes, from psutil when
    installed, else ``/proc/<pid>/status`` VmRSS) after 100 requests and after ``--rss-requests`` (3
    learned to 1 both, concurrency 8, bounded by ``--rss-seconds``) on the ``--rss-workers`` server,
-   and after the cells on the others.
+   and after the cells on the others. With 2 workers the first 100 go half through each worker
+   (``spread_over_two_workers``): the baseline is then of two workers that have served. Each
+   reading is taken after 1.5 s without requests, as the memory of an idle worker.
 
 Bars (issue 6): learned p50 <= 50 ms, both p50 <= 150 ms, >= 20 req/s for both with 2 workers at
 concurrency 8, RSS after 2,000 requests within 50 MB of the RSS after 100.
@@ -34,6 +36,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,7 +48,7 @@ if str(ROOT) not in sys.path:
 import tables  # noqa: E402  (bench/tables.py: run as a script, bench/ is on sys.path)
 
 from app.client import AsyncCagenetClient, CagenetClientError, Method  # noqa: E402
-from tests.live import live_server  # noqa: E402
+from tests.live import LiveServer, clients_on_two_workers, live_server, worker_pids  # noqa: E402
 from tests.measure import percentile, process_rss  # noqa: E402
 
 WIDTH, HEIGHT = 640, 480
@@ -55,6 +58,7 @@ BAR_BOTH_P50_MS = 150.0
 BAR_BOTH_2W_C8_RPS = 20.0
 BAR_RSS_GROWTH_MB = 50.0
 RSS_FIRST = 100
+IDLE_S = 1.5  # CAGENET_HEAP_TRIM_INTERVAL_S (1 s) and some
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -88,6 +92,7 @@ class Server:
     url: str
     process: subprocess.Popen[bytes]
     log: Path
+    live: LiveServer
     requests: int = 0  # POST /v1/cages sent so far
 
 
@@ -95,7 +100,7 @@ class Server:
 def serve(folder: Path, workers: int, settings: dict[str, str]) -> Iterator[Server]:
     """The suites' live server (tests/live.py), in its own folder per worker count."""
     with live_server(folder / f"{workers}w", workers=workers, env=settings) as live:
-        yield Server(workers, live.url, live.process, live.log)
+        yield Server(workers, live.url, live.process, live.log, live)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -108,24 +113,23 @@ class Memory:
     when: str
     requests: int
     total_mb: float
-    largest_mb: float
+    workers_mb: tuple[float, ...]  # each worker process (the serving process itself with 1 worker)
     processes: int
 
 
 def measure_memory(server: Server, when: str) -> Memory:
+    # as an idle worker is: it gives its freed heap back within 1 s of falling idle (app/api/heap.py)
+    time.sleep(IDLE_S)
     sizes = process_rss(server.process.pid)
-    # with workers, the supervisor (and multiprocessing's tracker) are small; the workers hold the models
-    workers = (
-        [v for k, v in sizes.items() if k != server.process.pid]
-        if server.workers > 1
-        else list(sizes.values())
-    )
+    # with workers, the supervisor and multiprocessing's resource tracker hold no model
+    pids = worker_pids(server.live) if server.workers > 1 else [server.process.pid]
+    workers = [sizes.get(pid, 0) for pid in pids]
     return Memory(
         server.workers,
         when,
         server.requests,
         sum(sizes.values()) / 2**20,
-        max(workers or [0]) / 2**20,
+        tuple(w / 2**20 for w in workers),
         len(sizes),
     )
 
@@ -197,6 +201,21 @@ def run(
     server: Server, png: bytes, methods: list[Method], concurrency: int, count: int, seconds: float
 ) -> Cell:
     return asyncio.run(load(server, png, methods, concurrency, count, seconds))
+
+
+def spread_over_two_workers(server: Server, png: bytes, methods: list[Method], count: int) -> None:
+    """``count`` POSTs, half through each worker (two connections held by different workers, one
+    request in flight on each), so that the memory measured after them is of two warm workers. New
+    connections alone do not ensure it: the kernel often hands all 8 of a cell to one worker, and
+    the other, which never served, sits at ~200 MB against ~300 and shows as growth once it does."""
+    with clients_on_two_workers(server.live) as pair, ThreadPoolExecutor(2) as pool:
+
+        def send(which: int) -> None:
+            for i in range(which, count, 2):
+                pair[which].cage_image(png, mm_per_px=MM_PER_PX, method=methods[i % len(methods)])
+
+        list(pool.map(send, (0, 1)))
+    server.requests += count
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -272,12 +291,12 @@ def report(cells: list[Cell], memory: list[Memory], rss_target: int) -> None:
                 f"{m.requests:,}",
                 str(m.processes),
                 f"{m.total_mb:.0f}",
-                f"{m.largest_mb:.0f}",
+                " / ".join(f"{w:.0f}" for w in m.workers_mb),
                 "" if base is None or m is base else f"{m.total_mb - base.total_mb:+.1f}",
             ]
         )
     tables.print_table(
-        ["workers", "after", "requests", "processes", "RSS total", "largest worker", "vs after 100"], rows
+        ["workers", "after", "requests", "processes", "RSS total", "each worker", "vs after 100"], rows
     )
 
     print("## Bars\n")
@@ -332,7 +351,10 @@ def bench_server(
             raise SystemExit(f"warm-up failed: {warm.errors[0]}; the server's log ends:\n{tail}")
         memory.append(measure_memory(server, "warm-up"))
         mixed: list[Method] = ["learned", "learned", "learned", "both"]
-        run(server, png, mixed, 8, RSS_FIRST - server.requests, 300.0)
+        if workers == 2:
+            spread_over_two_workers(server, png, mixed, RSS_FIRST - server.requests)
+        else:
+            run(server, png, mixed, 8, RSS_FIRST - server.requests, 300.0)
         memory.append(measure_memory(server, "100 requests"))
         methods: list[Method] = ["learned", "both"]
         cells.extend(

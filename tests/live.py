@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from app.client import CagenetClient, CagenetConnectionError
+from tests.measure import children
 
 ROOT = Path(__file__).resolve().parents[1]
 START_TIMEOUT_S = 90.0
@@ -184,3 +185,17 @@ def clients_on_two_workers(server: LiveServer) -> Iterator[tuple[CagenetClient, 
     finally:
         for c in opened:
             c.close()
+
+
+def worker_pids(server: LiveServer) -> list[int]:
+    """uvicorn's worker processes: the supervisor's children started by multiprocessing's spawn (its
+    resource tracker is a child too, and not a worker)."""
+    found = []
+    for pid in children(server.process.pid):
+        try:
+            command = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in command:
+            found.append(pid)
+    return sorted(found)

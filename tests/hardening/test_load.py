@@ -9,7 +9,8 @@ goes on. It proves:
 - zero errors: every answer has its expected status and document, and no connection fails;
 - latency is reported: p50 / p99 per kind of request, printed as a table (``pytest -s`` shows it);
 - memory is bounded: the workers' resident memory after the run is within ``RSS_GROWTH_BOUND_MB``
-  of what it was after a warm-up of ``WARM_UP`` requests of the same mix, a training included. The
+  of what it was after a warm-up of ``WARM_UP`` requests of the same mix, a training included, each
+  measured when the workers have been idle ``IDLE_S`` (their freed heap given back). The
   warm-up is long because the workers climb for a while: by ~200 MB over the first few hundred
   requests, by a few tens more until about a thousand (more threads of the pool have run a request
   at once, each keeping its buffers), then stay level within a few tens of MB. (The plots'
@@ -43,13 +44,16 @@ from pathlib import Path
 import pytest
 
 from app.client import AsyncCagenetClient, Document, Method
-from tests.live import ROOT, LiveServer, live_server
-from tests.measure import children, percentile, process_rss
+from tests.live import ROOT, LiveServer, live_server, worker_pids
+from tests.measure import percentile, process_rss
 
 REQUESTS = 2_000
 CONCURRENCY = 16
 WARM_UP = 1_000
 RSS_GROWTH_BOUND_MB = 100.0
+# memory is measured once the workers have been idle this long: an idle worker gives its freed heap
+# back within CAGENET_HEAP_TRIM_INTERVAL_S (1 s) of its last trim (app/api/heap.py)
+IDLE_S = 1.5
 SHIPPED = "v0001"
 MUG = json.loads((ROOT / "app" / "examples" / "mug_top.json").read_text())["points"]
 MM_PER_PX = 0.5
@@ -172,20 +176,6 @@ async def load(url: str, kinds: list[str], run: Run, seed: int) -> float:
         return time.perf_counter() - started
 
 
-def worker_pids(server: LiveServer) -> list[int]:
-    """uvicorn's worker processes: the supervisor's children started by multiprocessing's spawn (its
-    resource tracker is a child too, and not a worker)."""
-    found = []
-    for pid in children(server.process.pid):
-        try:
-            command = Path(f"/proc/{pid}/cmdline").read_bytes()
-        except OSError:
-            continue
-        if b"spawn_main" in command:
-            found.append(pid)
-    return sorted(found)
-
-
 def workers_rss_mb(server: LiveServer) -> list[float]:
     """Each worker's resident memory, in MB."""
     sizes = process_rss(server.process.pid)
@@ -209,11 +199,13 @@ def test_load_mixed_with_a_training_run(tmp_path: Path) -> None:
         warm_up.insert(len(warm_up) // 2, TRAIN)
         asyncio.run(load(server.url, warm_up, run, seed=1))
         assert run.errors == [], f"warm-up: {run.errors[:5]}\n{server.log_tail()}"
+        time.sleep(IDLE_S)
         each_before = workers_rss_mb(server)
         workers_before = worker_pids(server)
         run.latencies_s.clear()
 
         wall_s = asyncio.run(load(server.url, kinds, run, seed=2))
+        time.sleep(IDLE_S)
         each_after = workers_rss_mb(server)
         workers = worker_pids(server)
         log = server.log_tail()
