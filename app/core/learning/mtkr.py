@@ -118,6 +118,14 @@ The rounds run in one of two ways, by the L-step form:
   factorisation's accuracy, which came to no less time; stopped far short of it, the L step would no
   longer be the exact block minimiser. The linear design (p K = 200) is bound by
   the products with the 8,000 design rows instead: about 7 ms a round, 1.9 s for its 255 rounds.
+  Two more ways were measured and not kept. (1) Extrapolating L between rounds (L + beta (L - L_prev),
+  beta adapted, kept only where the S step from it gave a lower F, so F stays monotone) ended 3 times
+  closer to the tol = 1e-5 solution at tol = 1e-4, but took 72 rounds to get there, not 54: the
+  extrapolated rounds move W further, and the stopping rule watches that move. (2) The Cholesky
+  factor in float32 with refinement in float64 (LAPACK's dsposv scheme) took 70 ms instead of 132 ms
+  for the factor and converged in 2 steps, but a round would still cost ~0.2 s (the Gram product is
+  compute-bound: reading the Grams alone takes 14 ms), so 54 rounds stay above 10 s. A second core
+  does not help: with OPENBLAS_NUM_THREADS=2 the fit took 17.2 s against 15.4 s.
 
 Nothing is random: the fit is a deterministic function of its inputs (no seed).
 """
