@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -29,8 +30,14 @@ log = logging.getLogger("cagenet.api")
 
 
 def static_dir() -> Path | None:
-    """The web page's folder: beside the package in a checkout or image, else under the working folder."""
-    for candidate in (Path(__file__).resolve().parents[2] / "static", Path.cwd() / "static"):
+    """The web page's folder: beside the package in a checkout or image, where ``pip install`` put it
+    (pyproject.toml's data-files), else under the working folder."""
+    candidates = (
+        Path(__file__).resolve().parents[2] / "static",
+        Path(sys.prefix) / "share" / "cagenet" / "static",
+        Path.cwd() / "static",
+    )
+    for candidate in candidates:
         if (candidate / "index.html").is_file():
             return candidate
     return None
