@@ -177,6 +177,9 @@ _CHUNK_ELEMENTS = 2**24
 # below this many unknowns a dense LU solve beats the Cholesky call's fixed overhead (scipy's wrappers
 # cost tens of microseconds, the whole 16-view L step not much more)
 _SMALL_SYSTEM = 256
+# the lasso's support solve treats a pivot at or below this fraction of its largest diagonal entry as
+# zero: conditioning past 1e12 leaves no digits worth trusting in a 2-8 unknown solve
+_SINGULAR_PIVOT = 1e-12
 # rows per block of the compiled triangular solves: the updates between blocks are BLAS products
 _SUBSTITUTION_BLOCK = 64
 
@@ -933,14 +936,20 @@ def _support_solve_one(
         for v in range(m):
             A[u, v] = H[idx[u], idx[v]]
         x[u] = b[idx[u]] - 0.5 * mu * np.sign(s[idx[u]])
-    # Gaussian elimination with partial pivoting (LAPACK's gesv); an exact zero pivot is a singular
-    # support (duplicate basis columns): stay with descent
+    # Gaussian elimination with partial pivoting (LAPACK's gesv). A pivot within rounding of zero is
+    # a numerically singular support (duplicate basis columns, or a column that predicts almost
+    # nothing for this task): stay with descent. Rounding makes such an H_AA slightly indefinite, so
+    # the huge solution it gives can even pass the value check below (H_kk 4.6e-23 beside entries of
+    # 1: codes of 1e37 and F 2e21 after a round of a fit whose start had F 16).
+    scale = 0.0
+    for u in range(m):
+        scale = max(scale, abs(A[u, u]))
     for c in range(m):
         piv = c
         for r in range(c + 1, m):
             if abs(A[r, c]) > abs(A[piv, c]):
                 piv = r
-        if A[piv, c] == 0.0:
+        if abs(A[piv, c]) <= _SINGULAR_PIVOT * scale:
             return False
         if piv != c:
             for v in range(m):

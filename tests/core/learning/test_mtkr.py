@@ -11,7 +11,7 @@ from typing import TypedDict
 import numpy as np
 import pytest
 import scipy.optimize
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from app.core.learning import mtkr
@@ -301,6 +301,11 @@ def test_lasso_descent_alone_converges_from_a_wrong_support() -> None:
 
 
 @settings(max_examples=50, deadline=None)
+# found by CI: a basis column that predicts almost nothing for a one-view task made the lasso's support
+# solve numerically singular, and its huge solution passed the value check (F 16 -> 2e21)
+@example(
+    seed=220, n_tasks=4, n_views=1, m_x=2, m_y=3, design="linear", log_mu=0.0, log_lam=0.0, k_fraction=1.0
+)
 @given(
     seed=st.integers(0, 2**32 - 1),
     n_tasks=st.integers(2, 5),
