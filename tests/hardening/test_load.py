@@ -9,13 +9,13 @@ goes on. It proves:
 - zero errors: every answer has its expected status and document, and no connection fails;
 - latency is reported: p50 / p99 per kind of request, printed as a table (``pytest -s`` shows it);
 - memory is bounded: the workers' resident memory after the run is within ``RSS_GROWTH_BOUND_MB``
-  of what it was after a warm-up of ``WARM_UP`` requests of the same mix, a training included, each
-  measured when the workers have been idle ``IDLE_S`` (their freed heap given back). The
-  warm-up is long because the workers climb for a while: by ~200 MB over the first few hundred
-  requests, by a few tens more until about a thousand (more threads of the pool have run a request
-  at once, each keeping its buffers), then stay level within a few tens of MB. (The plots'
-  matplotlib figures, cyclic garbage, once waited for the collector's own schedule: +154 MB in
-  one CI run; the plot route now collects them.)
+  of what it was after a warm-up of at least ``WARM_UP`` requests of the same mix, a training
+  included, that lasts until each worker has computed ``WARM_UP_PER_WORKER`` caging sets; each
+  reading taken when the workers have been idle ``IDLE_S`` (their freed heap given back). The
+  warm-up is long because a worker climbs for a while: by ~200 MB over its first few hundred
+  requests, by a few tens more until it has served about five hundred, then stays level within a
+  few tens of MB. (The plots' matplotlib figures, cyclic garbage, once waited for the collector's
+  own schedule: +154 MB in one CI run; the plot route now collects them.)
 
 The load comes from this process (app.client's async client), which shares the machine's cores with
 the server; latencies are therefore reported, not asserted.
@@ -44,12 +44,14 @@ from pathlib import Path
 import pytest
 
 from app.client import AsyncCagenetClient, Document, Method
-from tests.live import ROOT, LiveServer, live_server, worker_pids
+from tests.live import ROOT, LiveServer, clients_on_two_workers, live_server, requests_served, worker_pids
 from tests.measure import percentile, process_rss
 
 REQUESTS = 2_000
 CONCURRENCY = 16
-WARM_UP = 1_000
+WARM_UP = 1_000  # requests of the mix, in rounds of half of it (more while a worker lags)
+WARM_UP_ROUNDS = 6
+WARM_UP_PER_WORKER = 200  # caging sets each worker has computed before the memory is read
 RSS_GROWTH_BOUND_MB = 100.0
 # memory is measured once the workers have been idle this long: an idle worker gives its freed heap
 # back within CAGENET_HEAP_TRIM_INTERVAL_S (1 s) of its last trim (app/api/heap.py)
@@ -176,6 +178,29 @@ async def load(url: str, kinds: list[str], run: Run, seed: int) -> float:
         return time.perf_counter() - started
 
 
+def caging_sets_served(server: LiveServer) -> list[float]:
+    """POST /v1/cages answered by each worker, fewest first (read through a connection on each)."""
+    with clients_on_two_workers(server) as pair:
+        return sorted(requests_served(c.metrics(), "/v1/cages", "POST") for c in pair)
+
+
+def warm_up_both_workers(server: LiveServer, run: Run) -> list[float]:
+    """Rounds of the mix, a training in the first, until each worker has computed WARM_UP_PER_WORKER
+    caging sets (at most WARM_UP_ROUNDS rounds); each worker's count. A round's connections can all
+    land on one worker, which then carries the round while the other stays below what the mix needs:
+    one CI run had a worker at 268 MB after the warm-up, which reached 422 MB in the measured run."""
+    served = [0.0, 0.0]
+    for round_ in range(WARM_UP_ROUNDS):
+        kinds = plan(WARM_UP // 2, seed=1 + round_)
+        if round_ == 0:
+            kinds.insert(len(kinds) // 2, TRAIN)
+        asyncio.run(load(server.url, kinds, run, seed=1 + round_))
+        served = caging_sets_served(server)
+        if round_ >= 1 and served[0] >= WARM_UP_PER_WORKER:
+            break
+    return served
+
+
 def workers_rss_mb(server: LiveServer) -> list[float]:
     """Each worker's resident memory, in MB."""
     sizes = process_rss(server.process.pid)
@@ -195,9 +220,7 @@ def test_load_mixed_with_a_training_run(tmp_path: Path) -> None:
         # results to read back first; then every kind, a training too, until the workers' memory has
         # reached what this mix needs (JIT code, caches, the model, the peaks of concurrent requests)
         asyncio.run(load(server.url, ["cage polygon analytic", "cage polygon both"], run, seed=0))
-        warm_up = plan(WARM_UP, seed=1)
-        warm_up.insert(len(warm_up) // 2, TRAIN)
-        asyncio.run(load(server.url, warm_up, run, seed=1))
+        served = warm_up_both_workers(server, run)
         assert run.errors == [], f"warm-up: {run.errors[:5]}\n{server.log_tail()}"
         time.sleep(IDLE_S)
         each_before = workers_rss_mb(server)
@@ -214,6 +237,7 @@ def test_load_mixed_with_a_training_run(tmp_path: Path) -> None:
     rss_before, rss_after = sum(each_before), sum(each_after)
     each = ", ".join(f"{a:.0f} -> {b:.0f}" for a, b in zip(each_before, each_after, strict=True))
     print(
+        f"\nwarm-up: {served[0]:.0f} and {served[1]:.0f} caging sets computed by the two workers"
         f"\n{answered:,} answers, {len(run.errors)} errors in {wall_s:.1f} s at concurrency "
         f"{CONCURRENCY} ({answered / wall_s:.0f} req/s); workers' RSS {rss_before:.0f} MB after the "
         f"warm-up, {rss_after:.0f} MB after the run ({rss_after - rss_before:+.0f} MB; each: {each})\n"
