@@ -79,6 +79,27 @@ def stop_group(process: subprocess.Popen[bytes]) -> None:
         process.wait(5.0)
 
 
+def cli_environment(**extra: str) -> dict[str, str]:
+    """This process's environment without its CAGENET_ settings, one BLAS thread, unbuffered output."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAGENET_")}
+    return env | {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"} | extra
+
+
+def start_cli(args: Sequence[str], env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
+    """`python -m app.cli ARGS` from the repository, its output in ``log``, in a process group of its
+    own (``stop_group`` ends it and its workers as one)."""
+    with log.open("wb") as out:
+        return subprocess.Popen(
+            [sys.executable, "-m", "app.cli", *args],
+            cwd=ROOT,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+
+
 @contextmanager
 def live_server(
     folder: Path,
@@ -95,24 +116,18 @@ def live_server(
         store,
         ignore=shutil.ignore_patterns(".results", "store.lock", ".tmp-*", ".trash-*"),
     )
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("CAGENET_")}
-    environment |= {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"} | (env or {})
+    environment = cli_environment(**(env or {}))
     if token is not None:
         environment["CAGENET_API_TOKEN"] = token
     log = folder / "server.log"
     for _attempt in range(3):  # a free port can be taken between the probe and the bind
         port = free_port()
-        with log.open("wb") as out:
-            process = subprocess.Popen(
-                [sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
-                + ["--store", str(store), "--workers", str(workers), "--log-level", "warning", *args],
-                cwd=ROOT,
-                env=environment,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                start_new_session=True,  # its own process group: killed as one
-            )
+        process = start_cli(
+            ["serve", "--host", "127.0.0.1", "--port", str(port), "--store", str(store)]
+            + ["--workers", str(workers), "--log-level", "warning", *args],
+            environment,
+            log,
+        )
         server = LiveServer(f"http://127.0.0.1:{port}", store, process, log)
         try:
             deadline = time.monotonic() + START_TIMEOUT_S

@@ -16,18 +16,16 @@ sent with ``Expect: 100-continue`` and its body only after the service has answe
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 from contextlib import suppress
 from pathlib import Path
 
 import pytest
 
-from tests.live import ROOT, LiveServer, free_port, live_server, stop_group
+from tests.live import ROOT, LiveServer, cli_environment, free_port, live_server, start_cli, stop_group
 from tests.measure import process_group
 
 MUG = json.loads((ROOT / "app" / "examples" / "mug_top.json").read_text())["points"]
@@ -198,27 +196,8 @@ def test_sigterm_stops_the_viewer_of_serve(tmp_path: Path) -> None:
 def test_sigterm_stops_cagenet_viewer(tmp_path: Path) -> None:
     port = free_port()
     log = tmp_path / "viewer.log"
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("CAGENET_")}
-    environment |= {"OPENBLAS_NUM_THREADS": "1", "CAGENET_RESULTS_DIR": str(tmp_path / "results")}
-    with log.open("wb") as out:
-        process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "app.cli",
-                "viewer",
-                "--port",
-                str(port),
-                "--store",
-                str(tmp_path / "none"),
-            ],
-            cwd=ROOT,
-            env=environment,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-        )
+    environment = cli_environment(CAGENET_RESULTS_DIR=str(tmp_path / "results"))
+    process = start_cli(["viewer", "--port", str(port), "--store", str(tmp_path / "none")], environment, log)
     try:
         deadline = time.monotonic() + 60.0
         while not listening(port) and process.poll() is None and time.monotonic() < deadline:

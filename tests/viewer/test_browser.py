@@ -10,7 +10,6 @@ import shutil
 import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -25,6 +24,7 @@ import pytest
 from app.pipeline import CageOutcome
 from app.viewer.scene import PIN_COLOUR
 from tests.browser import CHROMIUM, CHROMIUM_ARGS, WEBGL_ARGS
+from tests.live import cli_environment, start_cli
 from tests.viewer.conftest import L_CONNECTOR, REPO, port_is_free
 
 START_TIMEOUT_S = 40.0
@@ -108,11 +108,6 @@ def _free_port() -> int:
         return port
 
 
-def _environment(**extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("CAGENET_")}
-    return env | {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"} | extra
-
-
 def _wait_for_port(process: subprocess.Popen[bytes], port: int, log: Path) -> None:
     deadline = time.monotonic() + START_TIMEOUT_S
     while time.monotonic() < deadline:
@@ -125,16 +120,7 @@ def _wait_for_port(process: subprocess.Popen[bytes], port: int, log: Path) -> No
 
 @contextmanager
 def cagenet(args: list[str], env: dict[str, str], log: Path) -> Iterator[subprocess.Popen[bytes]]:
-    with log.open("wb") as out:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", *args],
-            cwd=REPO,
-            env=env,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,
-        )
+    process = start_cli(args, env, log)
     try:
         yield process
     finally:
@@ -156,7 +142,7 @@ def test_view_page_from_a_serving_process_renders_the_pins(browser: Any, tmp_pat
     store = tmp_path / "model_store"
     shutil.copytree(REPO / "model_store", store, ignore=shutil.ignore_patterns("store.lock", ".results"))
     api_port, viewer_port = _free_port(), _free_port()
-    env = _environment(CAGENET_RESULTS_DIR=str(tmp_path / "results"), CAGENET_VIEWER_PORT=str(viewer_port))
+    env = cli_environment(CAGENET_RESULTS_DIR=str(tmp_path / "results"), CAGENET_VIEWER_PORT=str(viewer_port))
     log = tmp_path / "serve.log"
     args = ["serve", "--port", str(api_port), "--store", str(store), "--viewer", "--log-level", "warning"]
     with cagenet(args, env, log) as process:
@@ -183,7 +169,7 @@ def test_live_viewer_renders_the_latest_result(browser: Any, tmp_path: Path, l_o
     (results / f"{'c' * 32}.json").write_text(json.dumps(doc))
     port = _free_port()
     log = tmp_path / "viewer.log"
-    env = _environment(CAGENET_RESULTS_DIR=str(results))
+    env = cli_environment(CAGENET_RESULTS_DIR=str(results))
     with cagenet(["viewer", "--port", str(port), "--store", str(tmp_path / "none")], env, log) as process:
         _wait_for_port(process, port, log)
         rgb = screenshot_of_pins(browser, f"http://127.0.0.1:{port}/", tmp_path / "live_viewer.png")
