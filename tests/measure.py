@@ -28,26 +28,26 @@ def _stat_fields(pid: int) -> list[str] | None:
         return None
 
 
-def children(pid: int) -> list[int]:
-    """The live processes whose parent is ``pid`` (zombies left out: they hold no memory or port)."""
+def _live_where(field: int, value: int) -> list[int]:
+    """Live processes (zombies left out: they hold no memory or port) whose /proc stat field
+    ``field`` (after the name: 1 the parent, 2 the process group) is ``value``."""
     found: list[int] = []
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit():
             fields = _stat_fields(int(entry.name))
-            if fields is not None and fields[0] != "Z" and int(fields[1]) == pid:
+            if fields is not None and fields[0] != "Z" and int(fields[field]) == value:
                 found.append(int(entry.name))
     return found
+
+
+def children(pid: int) -> list[int]:
+    """The live processes whose parent is ``pid``."""
+    return _live_where(1, pid)
 
 
 def process_group(pgid: int) -> list[int]:
     """The live processes of process group ``pgid`` (a server started in its own session: all of it)."""
-    found: list[int] = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            fields = _stat_fields(int(entry.name))
-            if fields is not None and fields[0] != "Z" and int(fields[2]) == pgid:
-                found.append(int(entry.name))
-    return found
+    return _live_where(2, pgid)
 
 
 def process_tree(pid: int) -> list[int]:
