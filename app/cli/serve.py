@@ -85,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
         "log_level": args.log_level,
         "proxy_headers": False,
         "timeout_keep_alive": 5,
+        "http": "app.api.teardown:StagedCloseProtocol",  # answers before the body end in stages
         "timeout_graceful_shutdown": settings.graceful_shutdown_s,
     }
     try:

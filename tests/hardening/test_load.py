@@ -279,6 +279,7 @@ class SlowClient:
     reply: bytes = b""
     answered_after_s: float | None = None  # the first byte of an answer
     closed_after_s: float | None = None  # the server ended the connection
+    ended_by: str = ""  # "EOF" (an orderly end) or "reset"
 
     @property
     def status(self) -> int | None:
@@ -324,10 +325,14 @@ async def dribble(client: SlowClient, port: int) -> None:
     started = time.monotonic()
 
     async def read_until_closed() -> None:
-        while chunk := await reader.read(65536):
-            if client.answered_after_s is None:
-                client.answered_after_s = time.monotonic() - started
-            client.reply += chunk
+        try:
+            while chunk := await reader.read(65536):
+                if client.answered_after_s is None:
+                    client.answered_after_s = time.monotonic() - started
+                client.reply += chunk
+            client.ended_by = "EOF"
+        except ConnectionResetError:  # what the staged close (app/api/teardown.py) prevents
+            client.ended_by = "reset"
         client.closed_after_s = time.monotonic() - started
 
     reading = asyncio.create_task(read_until_closed())
@@ -418,10 +423,10 @@ def test_slow_clients_are_cut_off_and_block_nobody(tmp_path: Path) -> None:
         log = server.log_tail()
 
     print(f"\nbody timeout {BODY_TIMEOUT_S:g} s, 2 workers, each slow client watched {WATCHED_S:g} s")
-    print("| slow client | status | answered after s | closed after s |\n|---|---|---|---|")
+    print("| slow client | status | answered after s | closed after s | ended by |\n|---|---|---|---|---|")
     for c in clients:
         answered, closed = _seconds(c.answered_after_s), _seconds(c.closed_after_s)
-        print(f"| {c.name} | {c.status or '-'} | {answered} | {closed} |")
+        print(f"| {c.name} | {c.status or '-'} | {answered} | {closed} | {c.ended_by or '-'} |")
     print(f"\na JSON body in 6 pieces over {BODY_TIMEOUT_S / 2:g} s: {patient_status}")
     print("\n| meanwhile | latency ms | done after s |\n|---|---|---|")
     for a in answers:
@@ -434,6 +439,7 @@ def test_slow_clients_are_cut_off_and_block_nobody(tmp_path: Path) -> None:
         # the clock starts once the headers are in, a moment after the client started
         assert 0.9 * BODY_TIMEOUT_S <= c.answered_after_s <= BODY_TIMEOUT_S + 5.0, c.name
         assert c.closed_after_s - c.answered_after_s < 2.0, f"{c.name}: the connection stayed open"
+        assert c.ended_by == "EOF", f"{c.name}: the connection was reset after the 408"
         problem = json.loads(c.reply.split(b"\r\n\r\n", 1)[1])
         assert problem["type"] == "urn:cagenet:problem:request-timeout" and problem["status"] == 408
     first_cut = min(c.answered_after_s for c in uploads if c.answered_after_s is not None)
