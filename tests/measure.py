@@ -4,11 +4,12 @@ processes under it with their resident memory (bench/bench_api.py imports this t
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from contextlib import suppress
 from pathlib import Path
 
-__all__ = ["children", "percentile", "process_group", "process_rss", "process_tree"]
+__all__ = ["children", "left_behind", "percentile", "process_group", "process_rss", "process_tree"]
 
 
 def percentile(values: Sequence[float], q: float) -> float:
@@ -48,6 +49,16 @@ def children(pid: int) -> list[int]:
 def process_group(pgid: int) -> list[int]:
     """The live processes of process group ``pgid`` (a server started in its own session: all of it)."""
     return _live_where(2, pgid)
+
+
+def left_behind(pgid: int, grace_s: float = 2.0) -> list[int]:
+    """The processes of group ``pgid`` still alive ``grace_s`` after its leader exited. The grace is
+    for multiprocessing's resource tracker: it exits once it reads the end of its pipe from the
+    supervisor, a moment after the supervisor itself (still there in about 1 run in 10 here)."""
+    deadline = time.monotonic() + grace_s
+    while (alive := process_group(pgid)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return alive
 
 
 def process_tree(pid: int) -> list[int]:

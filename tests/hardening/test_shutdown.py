@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 
 from tests.live import ROOT, LiveServer, cli_environment, free_port, live_server, start_cli, stop_group
-from tests.measure import process_group
+from tests.measure import left_behind
 
 MUG = json.loads((ROOT / "app" / "examples" / "mug_top.json").read_text())["points"]
 EXIT_BOUND_S = 20.0  # a drain of a few requests takes about a second; this is for a loaded machine
@@ -135,7 +135,7 @@ def test_sigterm_drains_requests_in_flight(tmp_path: Path, workers: int) -> None
         time.sleep(max(0.0, signalled + 1.0 - time.monotonic()))  # the second one a second late
         second_status, second_body = held[1].finish()
         code, exit_s = wait_for_exit(server, EXIT_BOUND_S)
-        left = process_group(server.process.pid)
+        left = left_behind(server.process.pid)
         log = server.log_tail()
 
     print(
@@ -183,7 +183,7 @@ def test_sigterm_stops_the_viewer_of_serve(tmp_path: Path) -> None:
         server.process.send_signal(signal.SIGTERM)
         status, _ = held.finish()
         code, exit_s = wait_for_exit(server, EXIT_BOUND_S)
-        left = process_group(server.process.pid)
+        left = left_behind(server.process.pid)
         log = server.log_tail()
 
     print(f"\nserve --viewer: exit {code} {exit_s:.1f} s after the last answer")
@@ -205,7 +205,7 @@ def test_sigterm_stops_cagenet_viewer(tmp_path: Path) -> None:
         assert listening(port), log.read_text()
         process.send_signal(signal.SIGTERM)
         code = process.wait(EXIT_BOUND_S)
-        left = process_group(process.pid)
+        left = left_behind(process.pid)
     finally:
         stop_group(process)
 
