@@ -7,6 +7,9 @@
    checks on that sample that it agrees with the compiled landscape.
 3. Peak resident memory of one full computation per grid, each in a fresh subprocess, against the
    baseline of a child that only imports the modules (and of one that also ran a tiny warm-up).
+4. The pin configurations' squeeze (``app.core.squeeze``, compiled) per shape at the target grid,
+   from random starts, against the same search in plain numpy (``tests.twins.numpy_squeeze``) in the
+   same process: median ms per descent, the ratio, and whether every path came out the same.
 
 Run from the repository root: ``python bench/bench_caging.py [--repeats N] [--quick]``. The numbers
 are wall-clock on whatever else the machine is doing; the script asserts nothing.
@@ -163,6 +166,45 @@ def compare_with_twin(
         total_ns_per_cell=1e6 * timing.median_ms["total"] / n_cells,
         max_abs_diff=max_abs_diff,
         inf_mismatches=inf_mismatches,
+    )
+
+
+def compare_squeeze(shapes: dict[str, FloatArray], starts: int, rng: np.random.Generator) -> None:
+    """Section 4: the compiled descent against ``tests.twins.numpy_squeeze``, same starts and seeds."""
+    from app.core.squeeze import squeeze
+    from tests.twins import numpy_squeeze
+
+    print(f"## Squeeze: compiled descent against the numpy one, {starts} random starts per shape\n")
+    table = []
+    for name, points in shapes.items():
+        result = caging_set(points, grid_shape=TARGET_GRID)
+        radius = result.grid.radius
+        compiled, plain, same, steps = [], [], 0, []
+        squeeze(result.polygon, (0.0, 0.0, 0.0), result.grid)  # compile or load the kernel
+        for seed in range(starts):
+            start = (*rng.uniform(-0.4 * radius, 0.4 * radius, 2), rng.uniform(-np.pi, np.pi))
+            t0 = time.perf_counter()
+            got = squeeze(result.polygon, start, result.grid, result.pin_radius, seed=seed)
+            t1 = time.perf_counter()
+            path, escaped = numpy_squeeze(result.polygon, start, result.grid, result.pin_radius, seed)
+            t2 = time.perf_counter()
+            compiled.append(t1 - t0)
+            plain.append(t2 - t1)
+            steps.append(len(got.path))
+            same += got.escaped == escaped and got.path.shape == path.shape and bool((got.path == path).all())
+        c, n = statistics.median(compiled), statistics.median(plain)
+        table.append(
+            [
+                name,
+                str(int(statistics.median(steps))),
+                f"{1e3 * c:.2f}",
+                f"{1e3 * n:.2f}",
+                f"{n / c:.1f}x",
+                f"{same}/{starts}",
+            ]
+        )
+    tables.print_table(
+        ["shape", "path points (median)", "compiled ms", "numpy ms", "ratio", "same path"], table
     )
 
 
@@ -416,6 +458,7 @@ def main(argv: list[str] | None = None) -> None:
     print_reference(references)
     if memory is not None:
         print_memory(memory)
+    compare_squeeze(shapes, 10 if args.quick else 40, rng)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["SlowBasin", "slow_floods", "slow_grasp_function"]
+__all__ = ["SlowBasin", "numpy_squeeze", "slow_floods", "slow_grasp_function"]
 
 # GEOS approximates each quarter circle of the pin dilation by this many segments: the chord error is
 # rho (1 - cos(pi / (4 * QUAD_SEGS))), about 5e-6 rho.
@@ -205,3 +205,47 @@ def slow_related_minima(
                     pairs.append((i, j))
                     break
     return pairs
+
+
+def numpy_squeeze(
+    polygon: FloatArray, start: tuple[float, float, float], grid: Any, pin_radius: float, seed: int
+) -> tuple[FloatArray, bool]:
+    """The direct search of ``app.core.squeeze.squeeze`` in plain numpy, one poll at a time, as it was
+    written before it was compiled: the path (K, 3) and whether the object escaped. Not slow
+    geometry like the twins above (g is the compiled ``grasp_function``): the same search, step for
+    step, so the compiled one must match it to the bit."""
+    from app.core.grasping import grasp_function
+    from app.core.squeeze import _DIRECTIONS
+
+    rng = np.random.default_rng(seed)
+    h0 = 0.5 * np.array([grid.dx, grid.dy, grid.dtheta])
+    h = h0.copy()
+    X = np.asarray(start, dtype=np.float64).copy()
+    g = float(grasp_function(polygon, X[None], pin_radius)[0])
+    path = [X.copy()]
+    if not math.isfinite(g):
+        return np.array(path), True
+    failed = 0
+    for _ in range(20_000):
+        if not np.all(h >= 1e-3 * h0):
+            break
+        if failed == 0:
+            directions = _DIRECTIONS
+        else:
+            directions = rng.normal(size=_DIRECTIONS.shape)
+            directions /= np.abs(directions).max(axis=1, keepdims=True)
+        candidates = X + directions * h
+        values = grasp_function(polygon, candidates, pin_radius)
+        best = int(np.argmin(values))
+        if values[best] < g - 1e-12 * max(1.0, abs(g)):
+            X, g = candidates[best], float(values[best])
+            path.append(X.copy())
+            failed = 0
+            if max(abs(X[0]), abs(X[1])) >= grid.radius:
+                return np.array(path), True
+        elif failed < 4:
+            failed += 1
+        else:
+            failed, h = 0, h / 2
+    around = grasp_function(polygon, X + _DIRECTIONS * h0, pin_radius)
+    return np.array(path), not bool(np.isfinite(around).all())

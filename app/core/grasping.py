@@ -20,6 +20,7 @@ is exact, with no polygonal approximation of the arcs.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -33,8 +34,10 @@ __all__ = [
     "AxisContacts",
     "axis_contacts",
     "check_pin_radius",
+    "g_points_kernel",
     "grasp_function",
     "grasp_grid",
+    "grasp_values",
 ]
 
 
@@ -136,6 +139,26 @@ def _points_kernel(poly: NDArray[np.float64], X: NDArray[np.float64], rho: float
     return out
 
 
+@numba.njit(cache=True, nogil=True)
+def g_points_kernel(poly: NDArray[np.float64], X: NDArray[np.float64], rho: float) -> NDArray[np.float64]:
+    """g at each row of X: the same arithmetic as ``AxisContacts.g`` on ``_points_kernel``'s output,
+    without the intermediate arrays (a squeeze evaluates 26 configurations a step, a hundred steps)."""
+    m = X.shape[0]
+    out = np.empty(m)
+    for i in range(m):
+        x, y, t = X[i, 0], X[i, 1], X[i, 2]
+        c, s = math.cos(t), math.sin(t)
+        ru = c * poly[:, 0] - s * poly[:, 1]
+        rv = s * poly[:, 0] + c * poly[:, 1]
+        ahi, alo = _line_extremes(ru, rv, -y, rho)
+        bhi, blo = _line_extremes(rv, ru, -x, rho)
+        c1, c3, c2, c4 = x + ahi, x + alo, y + bhi, y + blo
+        dx = 2.0 * max(abs(c1), abs(c3)) if c1 >= c3 else math.inf
+        dy = 2.0 * max(abs(c2), abs(c4)) if c2 >= c4 else math.inf
+        out[i] = dx + dy
+    return out
+
+
 MAX_PIN_RADIUS_MM = 1e4
 
 
@@ -224,3 +247,16 @@ def axis_contacts(polygon: FloatArray, X: ArrayLike, pin_radius: float = 0.0) ->
 def grasp_function(polygon: FloatArray, X: ArrayLike, pin_radius: float = 0.0) -> FloatArray:
     """g(X) at arbitrary configurations (M, 3) -> (M,), mm (paper Eq. 1)."""
     return axis_contacts(polygon, X, pin_radius).g
+
+
+def grasp_values(polygon: FloatArray, pin_radius: float = 0.0) -> Callable[[FloatArray], FloatArray]:
+    """``grasp_function`` bound to one polygon and pin radius, checked once: for the many small
+    batches of a descent, where the checks and conversions of each call cost more than g itself."""
+    rho = check_pin_radius(pin_radius)
+    poly = np.ascontiguousarray(polygon, dtype=np.float64)
+
+    def values(X: FloatArray) -> FloatArray:
+        out: FloatArray = g_points_kernel(poly, np.ascontiguousarray(X, dtype=np.float64), rho)
+        return out
+
+    return values

@@ -17,15 +17,18 @@ from dataclasses import dataclass
 from enum import Enum
 from itertools import product
 
+import numba
 import numpy as np
+from numpy.typing import NDArray
 
 from app.core.caging import Basin, Grid
 from app.core.geometry import FloatArray
-from app.core.grasping import grasp_function
+from app.core.grasping import check_pin_radius, g_points_kernel, grasp_values
 
 __all__ = ["SqueezeOutcome", "SqueezeResult", "classify_squeeze", "squeeze"]
 
 _DIRECTIONS = np.array([d for d in product((-1.0, 0.0, 1.0), repeat=3) if any(d)])
+_STENCIL = _DIRECTIONS.copy()  # passed to the compiled search, which would freeze a global as constant
 
 
 class SqueezeOutcome(Enum):
@@ -67,40 +70,117 @@ def squeeze(
     halving; ``seed`` makes them repeatable.
     """
     rng = np.random.default_rng(seed)
+    g_at = grasp_values(polygon, pin_radius)
     h0 = 0.5 * np.array([grid.dx, grid.dy, grid.dtheta])
     h = h0.copy()
     X = np.asarray(start, dtype=np.float64).copy()
-    g = float(grasp_function(polygon, X[None], pin_radius)[0])
-    path, g_path = [X.copy()], [g]
+    g = float(g_at(X[None])[0])
     if not math.isfinite(g):
-        return SqueezeResult(np.array(path), np.array(g_path), escaped=True)
-    steps = 0
-    failed_polls = 0
+        return SqueezeResult(X[None].copy(), np.array([g]), escaped=True)
+    poly = np.ascontiguousarray(polygon, dtype=np.float64)
+    rho = check_pin_radius(pin_radius)
+    path = np.empty((max_steps + 1, 3))
+    g_path = np.empty(max_steps + 1)
+    path[0], g_path[0] = X, g
+    state = np.array([0, 0, 1], dtype=np.int64)  # steps, failed polls, path length
+    while True:
+        # the random directions, drawn ahead: successive draws of one Generator give the same numbers
+        # as one draw of their total size, so the descent is the same as drawing them one poll at a time
+        normals = rng.normal(size=(_NORMALS_AHEAD, *_DIRECTIONS.shape))
+        status = _descend(
+            poly,
+            rho,
+            X,
+            h,
+            h0,
+            rel_tol,
+            grid.radius,
+            max_steps,
+            random_polls,
+            _STENCIL,
+            normals,
+            path,
+            g_path,
+            state,
+        )
+        if status != _OUT_OF_NORMALS:
+            break
+    n = int(state[2])
+    if status == _LEFT_DOMAIN:
+        return SqueezeResult(path[:n].copy(), g_path[:n].copy(), escaped=True)
+    around = g_at(X + _DIRECTIONS * h0)
+    escaped = not bool(np.isfinite(around).all())
+    return SqueezeResult(path[:n].copy(), g_path[:n].copy(), escaped=escaped)
+
+
+_NORMALS_AHEAD = 64  # random polls drawn at a time; a squeeze uses about 50
+_DONE, _LEFT_DOMAIN, _OUT_OF_NORMALS = 0, 1, 2
+
+
+@numba.njit(cache=True, nogil=True)
+def _descend(
+    poly: FloatArray,
+    rho: float,
+    X: FloatArray,
+    h: FloatArray,
+    h0: FloatArray,
+    rel_tol: float,
+    radius: float,
+    max_steps: int,
+    random_polls: int,
+    stencil: FloatArray,
+    normals: FloatArray,
+    path: FloatArray,
+    g_path: FloatArray,
+    state: NDArray[np.int64],
+) -> int:
+    """The direct search of ``squeeze``, from ``X`` (updated in place, as are ``h`` and ``state``:
+    steps, failed polls, path length); returns _DONE, _LEFT_DOMAIN, or _OUT_OF_NORMALS to be called
+    again with fresh ``normals``. The arithmetic is numpy's, operation for operation."""
+    steps, failed_polls, n = state[0], state[1], state[2]
+    g = g_path[n - 1]
+    used = 0
+    candidates = np.empty_like(stencil)
+    status = _DONE
     while steps < max_steps and np.all(h >= rel_tol * h0):
-        steps += 1
         if failed_polls == 0:
-            directions = _DIRECTIONS
+            directions = stencil
         else:
-            directions = rng.normal(size=_DIRECTIONS.shape)
-            directions /= np.abs(directions).max(axis=1, keepdims=True)
-        candidates = X + directions * h
-        values = grasp_function(polygon, candidates, pin_radius)
-        best = int(np.argmin(values))
+            if used == normals.shape[0]:
+                status = _OUT_OF_NORMALS
+                break
+            directions = normals[used]
+            used += 1
+            for i in range(directions.shape[0]):
+                largest = max(abs(directions[i, 0]), abs(directions[i, 1]), abs(directions[i, 2]))
+                for j in range(3):
+                    directions[i, j] = directions[i, j] / largest
+        steps += 1
+        for i in range(directions.shape[0]):
+            for j in range(3):
+                candidates[i, j] = X[j] + directions[i, j] * h[j]
+        values = g_points_kernel(poly, candidates, rho)
+        best = 0
+        for i in range(1, values.shape[0]):
+            if values[i] < values[best]:
+                best = i
         if values[best] < g - 1e-12 * max(1.0, abs(g)):
-            X, g = candidates[best], float(values[best])
-            path.append(X.copy())
-            g_path.append(g)
+            X[:] = candidates[best]
+            g = values[best]
+            path[n] = X
+            g_path[n] = g
+            n += 1
             failed_polls = 0
-            if max(abs(X[0]), abs(X[1])) >= grid.radius:
-                return SqueezeResult(np.array(path), np.array(g_path), escaped=True)
+            if max(abs(X[0]), abs(X[1])) >= radius:
+                status = _LEFT_DOMAIN
+                break
         elif failed_polls < random_polls:
             failed_polls += 1
         else:
             failed_polls = 0
-            h = h / 2
-    around = grasp_function(polygon, X + _DIRECTIONS * h0, pin_radius)
-    escaped = not bool(np.isfinite(around).all())
-    return SqueezeResult(np.array(path), np.array(g_path), escaped=escaped)
+            h[:] = h / 2
+    state[0], state[1], state[2] = steps, failed_polls, n
+    return status
 
 
 def classify_squeeze(result: SqueezeResult, basin: Basin, grid: Grid, tolerance: float) -> SqueezeOutcome:

@@ -10,6 +10,7 @@ from app.core.caging import CagingResult, caging_set
 from app.core.squeeze import SqueezeOutcome, classify_squeeze, squeeze
 from tests import shapes
 from tests.conftest import cached_caging
+from tests.twins import numpy_squeeze
 
 
 def sample_section(result: CagingResult, n: int, rng: np.random.Generator, inside: bool = True) -> np.ndarray:
@@ -102,3 +103,22 @@ def test_start_where_an_axis_misses_escapes_at_once() -> None:
     sq = squeeze(r.polygon, (0.0, r.grid.radius * 0.99, 0.0), r.grid)
     assert sq.escaped
     assert len(sq.path) == 1
+
+
+@pytest.mark.parametrize("name", ["golden:square", "mug_top", "piston", "knife"])
+def test_the_compiled_descent_takes_the_reference_path_exactly(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every step of the compiled search equals the numpy one, including the random polls, which it
+    draws ahead in batches (one poll's worth here, so that it runs out and must resume)."""
+    monkeypatch.setattr("app.core.squeeze._NORMALS_AHEAD", 1)
+    result = cached_caging(name)
+    rng = np.random.default_rng(5)
+    radius = result.grid.radius
+    for seed in range(6):
+        start = (*rng.uniform(-0.4 * radius, 0.4 * radius, 2), rng.uniform(-np.pi, np.pi))
+        expected, escaped = numpy_squeeze(result.polygon, start, result.grid, result.pin_radius, seed)
+        got = squeeze(result.polygon, start, result.grid, result.pin_radius, seed=seed)
+        assert got.escaped == escaped
+        np.testing.assert_array_equal(got.path, expected)
+        assert len(got.g_path) == len(expected)
