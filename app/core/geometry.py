@@ -337,6 +337,10 @@ def symmetry(polygon: FloatArray, rel_tol: float = 0.01, max_order: int = 12) ->
 
     def maps_onto_itself(matrix: FloatArray) -> bool:
         image = probe @ matrix.T
+        # most transforms tried are not symmetries, and a few points already show it: a sixteenth of
+        # them first (a point's distance does not depend on what it is queried with)
+        if tree.query(image[::16], distance_upper_bound=tol)[0].max() > tol:
+            return False
         return bool(tree.query(image, distance_upper_bound=tol)[0].max() <= tol)
 
     order = 1
