@@ -10,7 +10,7 @@ met exactly this: the 408 arrived, then a reset.
 The remedy is the one RFC 9112 §9.6 describes: after the last byte of the answer, close only the
 write side (FIN), keep reading and discarding what the client still sends until it closes its side,
 and close fully then, or after ``LINGER_S`` at the latest. Connections whose request was read in full
-close at once, as before.
+close at once, as before, and so does a TLS connection (it cannot close one side only).
 """
 
 from __future__ import annotations
@@ -45,7 +45,9 @@ class _StagedClose:
         transport.write_eof()
         self._protocol.discarding = True
         transport.resume_reading()  # flow control may have paused it: the client's FIN must be seen
-        self._protocol.linger = asyncio.get_running_loop().call_later(LINGER_S, transport.close)
+        # abort, not close: close would wait for the answer to be flushed, for ever if the client
+        # reads nothing, and the linger is the most a client gets
+        self._protocol.linger = asyncio.get_running_loop().call_later(LINGER_S, transport.abort)
 
     def is_closing(self) -> bool:
         return self._closing or self._transport.is_closing()
@@ -65,9 +67,12 @@ class StagedCloseProtocol(HttpToolsProtocol):
         self.transport = _StagedClose(transport, self)  # type: ignore[assignment]
 
     def body_unread(self) -> bool:
-        """Whether the current request's body has not all come in: the client may still be sending."""
+        """Whether the current request was answered in full before its body had all come in: the
+        client may still be sending. Any other close (a request that could not be parsed, an
+        application that failed before its answer was complete) happens at once, as uvicorn does it,
+        so that the application sees the disconnect and sends nothing after the FIN."""
         cycle = self.cycle
-        return cycle is not None and cycle.more_body
+        return cycle is not None and cycle.response_complete and cycle.more_body
 
     def data_received(self, data: bytes) -> None:
         if not self.discarding:  # the rest of a request already answered: nothing to parse

@@ -126,14 +126,25 @@ def test_a_client_that_sends_on_and_never_closes_is_cut_off_after_the_linger(liv
 
 
 def test_a_request_read_in_full_closes_at_once(live: LiveServer) -> None:
-    """No linger where the client has sent everything: ``Connection: close`` ends at once."""
+    """No linger where the client has sent everything: after ``Connection: close`` the socket is
+    closed for good at once, so a byte sent after the EOF is refused (a lingering server would read
+    and drop it for LINGER_S)."""
 
-    async def ask() -> float:
+    async def ask() -> tuple[bytes, float]:
         reader, writer = await asyncio.open_connection("127.0.0.1", port_of(live))
         writer.write(b"GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
-        sent = time.monotonic()
-        await reader.read()  # to EOF
+        reply = await reader.read()  # to EOF
+        eof = time.monotonic()
+        try:
+            while time.monotonic() - eof < LINGER_S + 1.0:
+                writer.write(b"x")
+                await writer.drain()
+                await asyncio.sleep(0.01)
+        except ConnectionError:
+            pass
         writer.close()
-        return time.monotonic() - sent
+        return reply, time.monotonic() - eof
 
-    assert asyncio.run(ask()) < 0.5 * LINGER_S
+    reply, refused_after = asyncio.run(ask())
+    assert reply.startswith(b"HTTP/1.1 200")
+    assert refused_after < 0.5 * LINGER_S, f"bytes after the answer were taken for {refused_after:.2f} s"
