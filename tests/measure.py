@@ -52,9 +52,10 @@ def process_group(pgid: int) -> list[int]:
 
 
 def left_behind(pgid: int, grace_s: float = 2.0) -> list[int]:
-    """The processes of group ``pgid`` still alive ``grace_s`` after its leader exited. The grace is
-    for multiprocessing's resource tracker: it exits once it reads the end of its pipe from the
-    supervisor, a moment after the supervisor itself (still there in about 1 run in 10 here)."""
+    """The processes of group ``pgid`` still alive after up to ``grace_s`` of waiting (call it once the
+    leader has exited). The grace is for multiprocessing's resource tracker: it exits once it reads
+    the end of its pipe from the supervisor, a moment after the supervisor itself (still there in
+    about 1 run in 10 here)."""
     deadline = time.monotonic() + grace_s
     while (alive := process_group(pgid)) and time.monotonic() < deadline:
         time.sleep(0.05)

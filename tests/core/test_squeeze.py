@@ -7,6 +7,7 @@ import pytest
 from matplotlib.path import Path as MplPath
 
 from app.core.caging import CagingResult, caging_set
+from app.core.grasping import grasp_function
 from app.core.squeeze import SqueezeOutcome, classify_squeeze, squeeze
 from tests import shapes
 from tests.conftest import cached_caging
@@ -121,4 +122,4 @@ def test_the_compiled_descent_takes_the_reference_path_exactly(
         got = squeeze(result.polygon, start, result.grid, result.pin_radius, seed=seed)
         assert got.escaped == escaped
         np.testing.assert_array_equal(got.path, expected)
-        assert len(got.g_path) == len(expected)
+        np.testing.assert_array_equal(got.g_path, grasp_function(result.polygon, expected, result.pin_radius))
