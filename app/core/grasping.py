@@ -121,21 +121,25 @@ def _grid_kernel(
     return out
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _contacts(
+    poly: NDArray[np.float64], x: float, y: float, t: float, rho: float
+) -> tuple[float, float, float, float]:
+    """c1..c4 (pins 1-4: +x, +y, -x, -y contact coordinates) at the configuration (x, y, t)."""
+    c, s = math.cos(t), math.sin(t)
+    ru = c * poly[:, 0] - s * poly[:, 1]
+    rv = s * poly[:, 0] + c * poly[:, 1]
+    ahi, alo = _line_extremes(ru, rv, -y, rho)
+    bhi, blo = _line_extremes(rv, ru, -x, rho)
+    return x + ahi, y + bhi, x + alo, y + blo
+
+
 @numba.njit(cache=True, nogil=True)
 def _points_kernel(poly: NDArray[np.float64], X: NDArray[np.float64], rho: float) -> NDArray[np.float64]:
     m = X.shape[0]
     out = np.empty((m, 4))
     for i in range(m):
-        x, y, t = X[i, 0], X[i, 1], X[i, 2]
-        c, s = math.cos(t), math.sin(t)
-        ru = c * poly[:, 0] - s * poly[:, 1]
-        rv = s * poly[:, 0] + c * poly[:, 1]
-        ahi, alo = _line_extremes(ru, rv, -y, rho)
-        bhi, blo = _line_extremes(rv, ru, -x, rho)
-        out[i, 0] = x + ahi  # c1: pin 1 (+x) contact coordinate
-        out[i, 1] = y + bhi  # c2: pin 2 (+y)
-        out[i, 2] = x + alo  # c3: pin 3 (-x)
-        out[i, 3] = y + blo  # c4: pin 4 (-y)
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = _contacts(poly, X[i, 0], X[i, 1], X[i, 2], rho)
     return out
 
 
@@ -146,13 +150,7 @@ def g_points_kernel(poly: NDArray[np.float64], X: NDArray[np.float64], rho: floa
     m = X.shape[0]
     out = np.empty(m)
     for i in range(m):
-        x, y, t = X[i, 0], X[i, 1], X[i, 2]
-        c, s = math.cos(t), math.sin(t)
-        ru = c * poly[:, 0] - s * poly[:, 1]
-        rv = s * poly[:, 0] + c * poly[:, 1]
-        ahi, alo = _line_extremes(ru, rv, -y, rho)
-        bhi, blo = _line_extremes(rv, ru, -x, rho)
-        c1, c3, c2, c4 = x + ahi, x + alo, y + bhi, y + blo
+        c1, c2, c3, c4 = _contacts(poly, X[i, 0], X[i, 1], X[i, 2], rho)
         dx = 2.0 * max(abs(c1), abs(c3)) if c1 >= c3 else math.inf
         dy = 2.0 * max(abs(c2), abs(c4)) if c2 >= c4 else math.inf
         out[i] = dx + dy
