@@ -113,7 +113,7 @@ def squeeze(
     return SqueezeResult(path[:n].copy(), g_path[:n].copy(), escaped=escaped)
 
 
-_NORMALS_AHEAD = 64  # random polls drawn at a time; a squeeze uses about 50
+_NORMALS_AHEAD = 64  # random polls drawn at a time; a squeeze uses a median 62 (132 at most, seen)
 _DONE, _LEFT_DOMAIN, _OUT_OF_NORMALS = 0, 1, 2
 
 
