@@ -8,6 +8,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from app.core.geometry import canonical_frame, polygon_area
 from app.core.vision import Polarity, decode_image, segment, silhouette
@@ -173,3 +175,33 @@ def test_real_photos_on_a_board(name: str) -> None:
     found = image_silhouette(path.read_bytes())
     assert found.segmentation.method == "colour distance on the support surface"
     assert 0.002 < found.silhouette.area_fraction < 0.05
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    h=st.integers(1, 120),
+    w=st.integers(1, 160),
+    density=st.floats(0.01, 0.8),
+    blur=st.floats(0.0, 4.0),
+)
+def test_components_are_opencvs_with_their_stats(
+    seed: int, h: int, w: int, density: float, blur: float
+) -> None:
+    """The components (labels, areas, boxes, border contact) equal cv2.connectedComponentsWithStats',
+    on speckle and on blobs (the speckle smoothed and thresholded)."""
+    from app.core.vision.segment import _components
+
+    rng = np.random.default_rng(seed)
+    raw = rng.random((h, w)) < density
+    if blur > 0.5:
+        raw = cv2.GaussianBlur(raw.astype(np.float32), (0, 0), blur) > 0.5 * density
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(raw.astype(np.uint8), connectivity=8)
+    got_labels, comps = _components(raw)
+    np.testing.assert_array_equal(got_labels, labels)
+    assert sorted(c.label for c in comps) == list(range(1, count))
+    assert [c.area for c in comps] == sorted((c.area for c in comps), reverse=True)
+    for c in comps:
+        x, y, cw, ch, area = (int(v) for v in stats[c.label])
+        assert (c.bbox, c.area) == ((x, y, cw, ch), area)
+        assert c.touches_border == (x == 0 or y == 0 or x + cw == w or y + ch == h)
