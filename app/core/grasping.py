@@ -20,7 +20,6 @@ is exact, with no polygonal approximation of the arcs.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -37,7 +36,6 @@ __all__ = [
     "g_points_kernel",
     "grasp_function",
     "grasp_grid",
-    "grasp_values",
 ]
 
 
@@ -245,16 +243,3 @@ def axis_contacts(polygon: FloatArray, X: ArrayLike, pin_radius: float = 0.0) ->
 def grasp_function(polygon: FloatArray, X: ArrayLike, pin_radius: float = 0.0) -> FloatArray:
     """g(X) at arbitrary configurations (M, 3) -> (M,), mm (paper Eq. 1)."""
     return axis_contacts(polygon, X, pin_radius).g
-
-
-def grasp_values(polygon: FloatArray, pin_radius: float = 0.0) -> Callable[[FloatArray], FloatArray]:
-    """``grasp_function`` bound to one polygon and pin radius, checked once: for the many small
-    batches of a descent, where the checks and conversions of each call cost more than g itself."""
-    rho = check_pin_radius(pin_radius)
-    poly = np.ascontiguousarray(polygon, dtype=np.float64)
-
-    def values(X: FloatArray) -> FloatArray:
-        out: FloatArray = g_points_kernel(poly, np.ascontiguousarray(X, dtype=np.float64), rho)
-        return out
-
-    return values

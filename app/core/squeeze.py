@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from app.core.caging import Basin, Grid
 from app.core.geometry import FloatArray
-from app.core.grasping import check_pin_radius, g_points_kernel, grasp_values
+from app.core.grasping import check_pin_radius, g_points_kernel
 
 __all__ = ["SqueezeOutcome", "SqueezeResult", "classify_squeeze", "squeeze"]
 
@@ -70,15 +70,14 @@ def squeeze(
     halving; ``seed`` makes them repeatable.
     """
     rng = np.random.default_rng(seed)
-    g_at = grasp_values(polygon, pin_radius)
+    poly = np.ascontiguousarray(polygon, dtype=np.float64)
+    rho = check_pin_radius(pin_radius)
     h0 = 0.5 * np.array([grid.dx, grid.dy, grid.dtheta])
     h = h0.copy()
     X = np.asarray(start, dtype=np.float64).copy()
-    g = float(g_at(X[None])[0])
+    g = float(g_points_kernel(poly, X[None], rho)[0])
     if not math.isfinite(g):
         return SqueezeResult(X[None].copy(), np.array([g]), escaped=True)
-    poly = np.ascontiguousarray(polygon, dtype=np.float64)
-    rho = check_pin_radius(pin_radius)
     path = np.empty((max_steps + 1, 3))
     g_path = np.empty(max_steps + 1)
     path[0], g_path[0] = X, g
@@ -106,10 +105,9 @@ def squeeze(
         if status != _OUT_OF_NORMALS:
             break
     n = int(state[2])
-    if status == _LEFT_DOMAIN:
-        return SqueezeResult(path[:n].copy(), g_path[:n].copy(), escaped=True)
-    around = g_at(X + _DIRECTIONS * h0)
-    escaped = not bool(np.isfinite(around).all())
+    escaped = status == _LEFT_DOMAIN or not bool(
+        np.isfinite(g_points_kernel(poly, X + _DIRECTIONS * h0, rho)).all()
+    )
     return SqueezeResult(path[:n].copy(), g_path[:n].copy(), escaped=escaped)
 
 

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from app.core.geometry import rotation
-from app.core.grasping import axis_contacts, grasp_function, grasp_grid, grasp_values
+from app.core.grasping import axis_contacts, g_points_kernel, grasp_function, grasp_grid
 from app.errors import InvalidInputError
 from tests import shapes
 from tests.twins import QUAD_SEGS, slow_grasp_function
@@ -93,12 +93,13 @@ def test_grasp_function_matches_twin(polygon: FloatArray, X: FloatArray, pin_rad
 
 @settings(max_examples=150, deadline=None)
 @given(polygon=star_polygons(), X=configurations(20), pin_radius=pin_radii)
-def test_bound_values_equal_grasp_function_exactly(
+def test_g_points_kernel_equals_grasp_function_exactly(
     polygon: FloatArray, X: FloatArray, pin_radius: float
 ) -> None:
-    """The squeeze's bound form computes g in one pass, with the same operations: the same bits."""
+    """The squeeze's kernel computes g in one pass, with the same operations: the same bits."""
+    poly, configurations = np.ascontiguousarray(polygon, np.float64), np.ascontiguousarray(X, np.float64)
     np.testing.assert_array_equal(
-        grasp_values(polygon, pin_radius)(X), grasp_function(polygon, X, pin_radius)
+        g_points_kernel(poly, configurations, pin_radius), grasp_function(polygon, X, pin_radius)
     )
 
 
