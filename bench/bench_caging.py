@@ -182,7 +182,8 @@ def compare_squeeze(shapes: dict[str, FloatArray], starts: int, rng: np.random.G
         compiled, plain, same, steps = [], [], 0, []
         squeeze(result.polygon, (0.0, 0.0, 0.0), result.grid)  # compile or load the kernel
         for seed in range(starts):
-            start = (*rng.uniform(-0.4 * radius, 0.4 * radius, 2), rng.uniform(-np.pi, np.pi))
+            x, y = rng.uniform(-0.4 * radius, 0.4 * radius, 2)
+            start = (float(x), float(y), float(rng.uniform(-np.pi, np.pi)))
             t0 = time.perf_counter()
             got = squeeze(result.polygon, start, result.grid, result.pin_radius, seed=seed)
             t1 = time.perf_counter()

@@ -86,7 +86,7 @@ def _interval_around(section: Section, axis: int, line_value: float, at: float) 
     ``axis`` 0: the line theta = line_value, measured in x; 1: the line x = line_value, in theta.
     Crossings of every ring edge with the line are collected; the point lies between two of them.
     """
-    crossings = []
+    crossings: list[float] = []
     for piece in section.pieces:
         for ring in (piece.exterior, *piece.holes):
             a = ring

@@ -117,7 +117,8 @@ def test_the_compiled_descent_takes_the_reference_path_exactly(
     rng = np.random.default_rng(5)
     radius = result.grid.radius
     for seed in range(6):
-        start = (*rng.uniform(-0.4 * radius, 0.4 * radius, 2), rng.uniform(-np.pi, np.pi))
+        x, y = rng.uniform(-0.4 * radius, 0.4 * radius, 2)
+        start = (float(x), float(y), float(rng.uniform(-np.pi, np.pi)))
         expected, escaped = numpy_squeeze(result.polygon, start, result.grid, result.pin_radius, seed)
         got = squeeze(result.polygon, start, result.grid, result.pin_radius, seed=seed)
         assert got.escaped == escaped

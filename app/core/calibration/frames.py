@@ -93,7 +93,8 @@ def rotation_vector(R: FloatArray) -> FloatArray:
     if norm < 1e-15:
         return np.zeros(3)
     angle = 2 * math.atan2(norm, w)
-    return np.array([x, y, z]) * (angle / norm)
+    rotation_vector: FloatArray = np.array([x, y, z]) * (angle / norm)
+    return rotation_vector
 
 
 def matrix_from_rotation_vector(v: Any) -> FloatArray:

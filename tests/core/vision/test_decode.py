@@ -59,7 +59,7 @@ def textured_rgb(height: int = 48, width: int = 64, seed: int = 0, noise_levels:
     v, u = np.mgrid[0:height, 0:width]
     noise = np.random.default_rng(seed).integers(-noise_levels, noise_levels + 1, (height, width, 3))
     base = np.stack([255 * u / max(width - 1, 1), 255 * v / max(height - 1, 1), 128 + 0 * u], axis=-1)
-    rgb = np.clip(base + noise, 0, 255).astype(np.uint8)
+    rgb: U8 = np.clip(base + noise, 0, 255).astype(np.uint8)
     rgb[: height // 4, : width // 4] = RED
     return rgb
 
