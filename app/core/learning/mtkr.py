@@ -78,7 +78,8 @@ Algorithm 2
      this direction only slowly.
 
    F never increases: the L step and the balance are exact block minimisers, and every lasso sweep
-   and accepted support solve lowers (never raises) each task's lasso value.
+   and accepted support solve lowers (never raises) each task's lasso value. On large knowledge bases
+   a round may end with a step past it (not in the paper; "Extrapolation" below).
 
 Stopping and convergence
 ------------------------
@@ -109,23 +110,43 @@ The rounds run in one of two ways, by the L-step form:
   in the same process).
 * primal (many views). A Python loop of large BLAS calls; the lasso is the same compiled kernel.
   Forming M (K (K + 1) p (p + 1) T / 2 multiply-adds) and its Cholesky factorisation ((p K)^3 / 6) are
-  all but a few per cent of a round at p K in the thousands, and both already run near the BLAS peak:
-  at m_x = 24, K = 8, T = 1,000 (p K = 2,600) they take about 0.1 s and 0.13-0.16 s on one core, so
-  a round of the quadratic design costs at least ~0.25 s and its 54 rounds to tol = 1e-4 at least
-  ~14 s. Going below that takes fewer flops than an exact L step needs, or more cores: conjugate
-  gradients preconditioned with an earlier round's factor needed 4-7 iterations (each two passes over
-  the 8,000 design rows and two triangular solves) and a new factor every few rounds to reach the
-  factorisation's accuracy, which came to no less time; stopped far short of it, the L step would no
-  longer be the exact block minimiser. The linear design (p K = 200) is bound by
-  the products with the 8,000 design rows instead: about 7 ms a round, 1.9 s for its 255 rounds.
-  Two more ways were measured and not kept. (1) Extrapolating L between rounds (L + beta (L - L_prev),
-  beta adapted, kept only where the S step from it gave a lower F, so F stays monotone) ended 3 times
-  closer to the tol = 1e-5 solution at tol = 1e-4, but took 72 rounds to get there, not 54: the
-  extrapolated rounds move W further, and the stopping rule watches that move. (2) The Cholesky
-  factor in float32 with refinement in float64 (LAPACK's dsposv scheme) took 70 ms instead of 132 ms
-  for the factor and converged in 2 steps, but a round would still cost ~0.2 s (the Gram product is
-  compute-bound: reading the Grams alone takes 14 ms), so 54 rounds stay above 10 s. A second core
-  does not help: with OPENBLAS_NUM_THREADS=2 the fit took 17.2 s against 15.4 s.
+  all but a few per cent of a round at p K in the thousands, and both run near the BLAS peak: at
+  m_x = 24, K = 8, T = 1,000 (p K = 2,600) forming M takes 0.12-0.15 s on one core and a float64
+  factor 0.15-0.17 s. From p K = 1,024 on, M is factored in float32 and the solution refined in
+  float64 (``_spd_solve_refined``, LAPACK's dsposv scheme: 76 ms for the factor, two refinement
+  steps of ~25 ms, the answer as accurate as the float64 factor's, and that factor where float32
+  fails). A round then costs ~0.3 s and the 54 plain rounds to tol = 1e-4 some 17-19 s. Going
+  below that takes fewer flops than an exact L step needs, more cores, or fewer rounds. Conjugate
+  gradients preconditioned with an earlier round's factor needed 4-7 iterations (each two passes
+  over the 8,000 design rows and two triangular solves) and a new factor every few rounds to reach
+  the factorisation's accuracy, which came to no less time; stopped far short of it, the L step
+  would no longer be the exact block minimiser. A second core does not help on these machines:
+  with OPENBLAS_NUM_THREADS=2 the factor took 0.17-0.20 s against 0.15-0.16 s, the product of M
+  0.14-0.15 s against 0.12 s. The linear design (p K = 200) is bound by the products with the
+  8,000 design rows instead: about 7 ms a round, 1.9 s for its 255 rounds.
+
+Extrapolation (``MTKRHyperparameters.extrapolate``)
+---------------------------------------------------
+Fewer rounds, each still a descent step. After round t has taken (L, S) from X_(t-1) to Y_t, the
+point Z_t = Y_t + beta (Y_t - X_(t-1)), balanced, replaces Y_t when F(Z_t) < F(Y_t); beta starts at 1,
+grows by 1.5 after a kept step (to at most 8) and halves after a refused one. Z_t costs no pass over
+the design rows (B_i is linear in L). F still never increases. ``tol`` watches the plain round's move
+||W(Y_t) - W(X_(t-1))||, the test of a fixed point of the alternation, and the round that meets it
+returns Y_t, not a step past it. (An earlier attempt that watched the move to Z_t took 72 rounds
+instead of 54 on the bench's quadratic problem: the steps past a round move W further by design.)
+On bench/bench_learning.py's planted data (1,000 objects x 8 views) it took the quadratic design
+from 54 rounds to 26 and the linear one from 255 to 88, to answers as far from a fit run to
+tol = 1e-7 as the plain ones (quadratic: ||W - W_tight|| / ||W_tight|| = 8.0e-3 against 7.9e-3). It
+does not always shorten a fit. Where plain alternation creeps along a valley of F and stops on the
+rule because each round moves W little (small planted problems with a shared basis), extrapolation
+keeps descending the valley and can take more rounds to a lower F: 220-360 rounds to F 0.816-0.817
+against 35 to 0.823 on 50 planted tasks (quadratic, K = 4: 400 views for p K = 1,300 unknowns per
+output). That is the regime of the "Stopping and convergence" section, fewer label values than basis
+entries, where the penalties alone choose among near-interpolants. Hence the default (``extrapolate``
+None): on where the L step is over-determined, N >= p K weighted views (the bench's 8,000 views
+against 2,600 and 200 unknowns), off below it. The paper-sized knowledge bases, the shipped model and
+every fit of docs/learning.md's evaluation (27-101 views against 1,300 unknowns) are therefore the
+plain alternation, as before; ``extrapolate`` True or False overrides the rule.
 
 Nothing is random: the fit is a deterministic function of its inputs (no seed).
 """
@@ -167,8 +188,9 @@ IntArray = NDArray[np.int64]
 Design = Literal["constant", "linear", "quadratic"]
 DESIGNS: tuple[Design, ...] = ("constant", "linear", "quadratic")
 
-#: version of the ``to_arrays`` / ``metadata`` layout, checked by ``MTKRModel.from_arrays``
-FORMAT_VERSION = 1
+#: version of the ``to_arrays`` / ``metadata`` layout, checked by ``MTKRModel.from_arrays``; version 1
+#: predates ``MTKRHyperparameters.extrapolate`` (its fits were all plain alternation)
+FORMAT_VERSION = 2
 # The per-task Gram matrices G_k (upper triangles, p (p + 1) / 2 values each) are kept between L steps
 # up to this many float64 values (512 MiB; 1000 quadratic tasks at m_x = 24 take 424 MiB) and
 # recomputed each L step in chunks of about _CHUNK_ELEMENTS values (128 MiB) beyond it.
@@ -182,6 +204,18 @@ _SMALL_SYSTEM = 256
 _SINGULAR_PIVOT = 1e-12
 # rows per block of the compiled triangular solves: the updates between blocks are BLAS products
 _SUBSTITUTION_BLOCK = 64
+# the primal system is factored in float32 and refined in float64 (LAPACK's dsposv scheme) from this
+# many unknowns on: below it the float64 factor costs no more than the refinement's passes
+_MIXED_PRECISION_MIN = 1024
+# dsposv's cap on refinement steps before it falls back to the float64 factor
+_REFINE_MAX = 30
+# extrapolation (MTKRHyperparameters.extrapolate): the first step length past a round's end, its
+# growth after a kept step, its shrinkage after a refused one, and its cap. Chosen on the planted
+# problems of bench/bench_learning.py (module docstring, "Extrapolation")
+_EXTRAPOLATION_START = 1.0
+_EXTRAPOLATION_GROW = 1.5
+_EXTRAPOLATION_SHRINK = 0.5
+_EXTRAPOLATION_MAX = 8.0
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -274,6 +308,14 @@ class MTKRHyperparameters:
     lasso_tol : float
         A task's lasso stops when a sweep moves none of its codes by more than ``lasso_tol`` x its
         largest |code| (if the exact support solve has not finished it first), > 0.
+    extrapolate : bool or None
+        After each round, try a step past its end along the round's move, (L, S) + beta (delta L,
+        delta S), and keep it only if it lowers F (so F still never increases); beta grows after a
+        kept step and shrinks after a refused one. Not in the paper. ``tol`` then watches the plain
+        round's move, and the round that meets it is returned without a step past it. None: resolved
+        by ``fit``, on where the L step is over-determined (weighted views N >= p K, the unknowns of
+        each output's L_o) and off elsewhere, so that a small knowledge base gets Algorithm 2's plain
+        alternation (module docstring, "Extrapolation"). The fitted model stores the resolved value.
     """
 
     latent_k: int = 4
@@ -287,6 +329,7 @@ class MTKRHyperparameters:
     tol: float = 1e-4
     lasso_max_iter: int = 1000
     lasso_tol: float = 1e-8
+    extrapolate: bool | None = None
 
     def __post_init__(self) -> None:
         _check_int("latent_k", self.latent_k, 1)
@@ -302,6 +345,8 @@ class MTKRHyperparameters:
         _check_float("tol", self.tol)
         _check_int("lasso_max_iter", self.lasso_max_iter, 1)
         _check_float("lasso_tol", self.lasso_tol, open_low=True)
+        if self.extrapolate is not None and not isinstance(self.extrapolate, bool):
+            raise InvalidInputError(f"extrapolate must be true, false or None, got {self.extrapolate!r}")
 
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-ready values (for model manifests); ``from_dict`` inverts it exactly."""
@@ -463,6 +508,13 @@ def kernel_weights(X: ArrayLike, centre: ArrayLike, bandwidth: float) -> FloatAr
 def _kernel(sq_dist: FloatArray, bandwidth: float) -> FloatArray:
     weights: FloatArray = np.exp(-0.5 * sq_dist / (bandwidth * bandwidth))
     return weights
+
+
+def _resolve_extrapolate(prob: _Problem, hp: MTKRHyperparameters) -> bool:
+    """``hp.extrapolate``, or where it is None, whether the L step is over-determined: N >= p K."""
+    if hp.extrapolate is not None:
+        return hp.extrapolate
+    return len(prob.views[0]) >= prob.p * hp.latent_k
 
 
 def _resolve_bandwidth(tasks: Sequence[TaskData], hp: MTKRHyperparameters) -> float:
@@ -803,9 +855,38 @@ def _spd_solve(A: FloatArray, rhs: FloatArray) -> FloatArray:
     return x
 
 
+def _spd_solve_refined(A: FloatArray, rhs: FloatArray, factor: NDArray[np.float32]) -> FloatArray:
+    """A^-1 rhs as LAPACK's dsposv finds it: a float32 Cholesky factor, float64 residuals.
+
+    The float32 factor costs half the float64 one. Each refinement step x += A32^-1 (rhs - A x) gains
+    about -log10(cond(A) eps32) digits, and the loop stops at dsposv's test, every column's residual
+    within sqrt(n) eps64 ||A||_inf ||x||_inf: a backward error as small as the float64 factor's, so
+    the answer is as accurate as ``_spd_solve``'s (not the same bits). Unlike dsposv the float32
+    solution itself is not tested (one residual, a pass over A's 54 MB at p K = 2,600, saved): it
+    has float32's digits, and float64's test passes only where cond(A) is near 1. Where float32
+    cannot factor A (cond(A) near 1 / eps32 = 1.7e7) or the steps stop converging, A is factored in
+    float64 instead, as dsposv does. A is left as it was unless that fallback runs; ``factor`` (same
+    shape, Fortran order) is overwritten.
+    """
+    np.copyto(factor, A, casting="same_kind")
+    chol, info = scipy.linalg.lapack.spotrf(factor, lower=1, clean=0, overwrite_a=1)
+    if info == 0:
+        x: FloatArray = scipy.linalg.lapack.spotrs(chol, rhs.astype(np.float32), lower=1)[0].astype(
+            np.float64
+        )
+        bound = math.sqrt(A.shape[0]) * np.finfo(np.float64).eps * float(scipy.linalg.lapack.dlange("I", A))
+        residual = rhs - A @ x
+        for _ in range(_REFINE_MAX):
+            x += scipy.linalg.lapack.spotrs(chol, residual.astype(np.float32), lower=1)[0]
+            residual = rhs - A @ x
+            if np.all(np.abs(residual).max(axis=0) <= bound * np.abs(x).max(axis=0)):
+                return x
+    return _spd_solve(A, np.asfortranarray(rhs))
+
+
 @dataclass
 class _PrimalBuffers:
-    """The primal L step's two large arrays, allocated once per fit and overwritten every round.
+    """The primal L step's large arrays, allocated once per fit and overwritten every round.
 
     M alone is (K p)^2 values, 54 MB at K = 8, p = 325: a fresh array each round costs its page faults
     again, and a C-ordered one a copy inside LAPACK.
@@ -813,10 +894,16 @@ class _PrimalBuffers:
 
     M: FloatArray  # (K p, K p), Fortran order
     blocks: FloatArray  # (K (K + 1) / 2, p (p + 1) / 2)
+    factor: NDArray[np.float32] | None  # (K p, K p), Fortran order: M's float32 Cholesky factor
 
     @classmethod
     def allocate(cls, p: int, K: int) -> _PrimalBuffers:
-        return cls(np.empty((K * p, K * p), order="F"), np.empty((K * (K + 1) // 2, p * (p + 1) // 2)))
+        n = K * p
+        return cls(
+            np.empty((n, n), order="F"),
+            np.empty((K * (K + 1) // 2, p * (p + 1) // 2)),
+            np.empty((n, n), dtype=np.float32, order="F") if n >= _MIXED_PRECISION_MIN else None,
+        )
 
 
 def _l_step_primal(
@@ -851,7 +938,10 @@ def _l_step_primal(
     _fill_primal_system(blocks, K, p, float(lam), buffers.M)
     R = (codes.T @ prob.phi_t_y.reshape(T, p * m_y)).reshape(K * p, m_y)
     # (K p, m_y): column o is vec(L_o), entry (j, a) of L_o at a p + j
-    X = _spd_solve(buffers.M, np.asfortranarray(R))
+    if buffers.factor is not None:
+        X = _spd_solve_refined(buffers.M, R, buffers.factor)
+    else:
+        X = _spd_solve(buffers.M, np.asfortranarray(R))
     # L[j m_y + o, a] = L_o[j, a]
     L: FloatArray = np.ascontiguousarray(X.reshape(K, p, m_y).transpose(1, 2, 0)).reshape(p * m_y, K)
     return L
@@ -1181,6 +1271,7 @@ def _dual_rounds(
     tol: float,
     lasso_max_iter: int,
     lasso_tol: float,
+    extrapolate: bool,
     history: FloatArray,
     changes: FloatArray,
     sweeps: IntArray,
@@ -1202,6 +1293,11 @@ def _dual_rounds(
     codes : (T, K) the start; Bv : (N, m_y K) its rows B_i for the start's L (any L: the first S step
         needs only these); w_prev : (r m_y, T) the start's W in coordinates and perp2 the squared
         norm of the rest of it (outside span Q)
+    extrapolate
+        ``MTKRHyperparameters.extrapolate``, as ``_rounds_primal`` does it, in coordinates: from the
+        second round on (the first starts outside span Q), the point F + beta (F - F_prev),
+        codes + beta (codes - codes_prev), balanced, replaces the round's end when its objective
+        is lower.
     history (max_iter + 1,), changes (max_iter,), sweeps (max_iter,)
         Filled from index 1, 0 and 0 on.
 
@@ -1213,11 +1309,16 @@ def _dual_rounds(
     R = np.ascontiguousarray(Rt.T)
     H = np.empty((T, K, K))
     b = np.empty((T, K))
+    H_next = np.empty((T, K, K))
+    b_next = np.empty((T, K))
     A = np.empty((N, N))
     E = np.empty((N, m_y * K))
     F = np.zeros((r, m_y * K))
+    beta = _EXTRAPOLATION_START
     _gram_and_loss(Bv, Yv, task, codes, H, b)
     for it in range(max_iter):
+        F_prev = F
+        codes_prev = codes
         # S step
         codes, n_sweeps, _ = _lasso_kernel(H, b, codes, mu, lasso_max_iter, lasso_tol)
         sweeps[it] = n_sweeps
@@ -1239,12 +1340,7 @@ def _dual_rounds(
         l2 = _balance_coordinates(F, codes, mu, lam)
         # the next S step's rows and Gram form, and the objective (``_penalised``)
         Bv = np.dot(Rt, F)
-        loss = _gram_and_loss(Bv, Yv, task, codes, H, b)
-        l1 = 0.0
-        for k in range(T):
-            for a in range(K):
-                l1 += abs(codes[k, a])
-        history[it + 1] = loss + mu * l1 + lam * l2
+        value = _gram_and_loss(Bv, Yv, task, codes, H, b) + mu * _l1(codes) + lam * l2
         # the stopping rule: W = L S^T in coordinates, w[c m_y + o, k] = sum_a F[c, o K + a] s_ka
         w = np.dot(F.reshape(r * m_y, K), np.ascontiguousarray(codes.T))
         diff2 = perp2
@@ -1254,13 +1350,38 @@ def _dual_rounds(
                 step = w[row, k] - w_prev[row, k]
                 diff2 += step * step
                 size2 += w[row, k] * w[row, k]
-        w_prev = w
         perp2 = 0.0
         diff, size = math.sqrt(diff2), math.sqrt(size2)
         changes[it] = diff / size if size > 0.0 else (0.0 if diff == 0.0 else math.inf)
         if changes[it] <= tol:
+            history[it + 1] = value
             return codes, F, it + 1, True
+        if extrapolate and it > 0:
+            F_e = F + beta * (F - F_prev)
+            codes_e = codes + beta * (codes - codes_prev)
+            l2_e = _balance_coordinates(F_e, codes_e, mu, lam)
+            Bv_e = np.dot(Rt, F_e)
+            value_e = _gram_and_loss(Bv_e, Yv, task, codes_e, H_next, b_next) + mu * _l1(codes_e) + lam * l2_e
+            if value_e < value:  # (False for a NaN)
+                F, codes, Bv, value = F_e, codes_e, Bv_e, value_e
+                H, H_next = H_next, H
+                b, b_next = b_next, b
+                w = np.dot(F.reshape(r * m_y, K), np.ascontiguousarray(codes.T))
+                beta = min(beta * _EXTRAPOLATION_GROW, _EXTRAPOLATION_MAX)
+            else:
+                beta *= _EXTRAPOLATION_SHRINK
+        history[it + 1] = value
+        w_prev = w
     return codes, F, max_iter, False
+
+
+@numba.njit(cache=True, nogil=True)
+def _l1(codes: FloatArray) -> float:
+    total = 0.0
+    for k in range(codes.shape[0]):
+        for a in range(codes.shape[1]):
+            total += abs(codes[k, a])
+    return total
 
 
 @numba.njit(cache=True, nogil=True)
@@ -1380,19 +1501,52 @@ def _rounds_primal(
     buffers = _PrimalBuffers.allocate(prob.p, hp.latent_k)
     history, changes, sweeps = [F0], [], []
     converged = False
-    for _ in range(hp.max_iter):
+    beta = _EXTRAPOLATION_START
+    for it in range(hp.max_iter):
         lasso = _s_step(prob, Bw, codes, hp)
         sweeps.append(lasso.sweeps)
         L_new = _l_step_primal(prob, lasso.codes, hp.lam, buffers)
         L_new, codes_new = _rebalance(L_new, lasso.codes, hp.mu, hp.lam)
-        Bw = _code_design(prob, L_new)
-        history.append(_penalised(prob, Bw, L_new, codes_new, hp.mu, hp.lam))
+        Bw_new = _code_design(prob, L_new)
+        F_new = _penalised(prob, Bw_new, L_new, codes_new, hp.mu, hp.lam)
         changes.append(_relative_change(L_new, codes_new, L, codes))
-        L, codes = L_new, codes_new
-        if changes[-1] <= hp.tol:
-            converged = True
+        converged = changes[-1] <= hp.tol
+        if hp.extrapolate and it > 0 and not converged:
+            # (the first round starts from the SVD start, not from a round's end: no direction yet)
+            step = _extrapolate(prob, hp, beta, (L_new, codes_new, Bw_new), (L, codes, Bw))
+            if step is not None and step[3] < F_new:
+                L_new, codes_new, Bw_new, F_new = step
+                beta = min(beta * _EXTRAPOLATION_GROW, _EXTRAPOLATION_MAX)
+            else:
+                beta *= _EXTRAPOLATION_SHRINK
+        history.append(F_new)
+        L, codes, Bw = L_new, codes_new, Bw_new
+        if converged:
             break
     return _Rounds(L, codes, history, changes, sweeps, converged)
+
+
+def _extrapolate(
+    prob: _Problem,
+    hp: MTKRHyperparameters,
+    beta: float,
+    end: tuple[FloatArray, FloatArray, FloatArray],
+    start: tuple[FloatArray, FloatArray, FloatArray],
+) -> tuple[FloatArray, FloatArray, FloatArray, float] | None:
+    """(L, codes, Bw, F) at end + beta (end - start), balanced; None if F is not finite there.
+
+    Bw is linear in L and the balance scales L's columns, so Bw at the new point is the same
+    combination of the two Bw, its columns scaled alike: no pass over the design rows.
+    """
+    (L1, c1, B1), (L0, c0, B0) = end, start
+    L = L1 + beta * (L1 - L0)
+    codes = c1 + beta * (c1 - c0)
+    scale = _balance_scale(np.einsum("ij,ij->j", L, L), np.abs(codes).sum(axis=0), hp.mu, hp.lam)
+    L *= scale
+    codes /= scale
+    Bw = (B1 + beta * (B1 - B0)) * scale
+    value = _penalised(prob, Bw, L, codes, hp.mu, hp.lam)
+    return (L, codes, Bw, value) if math.isfinite(value) else None
 
 
 def _rounds_dual(
@@ -1429,6 +1583,7 @@ def _rounds_dual(
         float(hp.tol),
         int(hp.lasso_max_iter),
         float(hp.lasso_tol),
+        bool(hp.extrapolate),
         history,
         changes,
         sweeps,
@@ -1664,11 +1819,14 @@ class MTKRModel:
         for key in ("format", "format_version", "hyperparameters", "converged", "n_iter"):
             if key not in meta:
                 raise InvalidInputError(f"meta is missing {key!r}")
-        if meta["format"] != "mtkr" or meta["format_version"] != FORMAT_VERSION:
+        if meta["format"] != "mtkr" or meta["format_version"] not in (1, FORMAT_VERSION):
             raise InvalidInputError(
                 f"meta describes format {meta['format']!r} version {meta['format_version']!r}, "
-                f"expected 'mtkr' version {FORMAT_VERSION}"
+                f"expected 'mtkr' version 1 or {FORMAT_VERSION}"
             )
+        hyperparameters = dict(meta["hyperparameters"])
+        if meta["format_version"] == 1:
+            hyperparameters["extrapolate"] = False
         for key in ("L", "S", "centres", "objective_history", "change_history"):
             if arrays[key].dtype != np.float64:
                 raise InvalidInputError(f"arrays[{key!r}] must be float64, got {arrays[key].dtype}")
@@ -1680,7 +1838,7 @@ class MTKRModel:
             S=arrays["S"],
             centres=arrays["centres"],
             task_names=tuple(str(n) for n in names),
-            hyperparameters=MTKRHyperparameters.from_dict(meta["hyperparameters"]),
+            hyperparameters=MTKRHyperparameters.from_dict(hyperparameters),
             objective_history=arrays["objective_history"],
             change_history=arrays["change_history"],
             converged=bool(meta["converged"]),
@@ -1737,6 +1895,7 @@ def fit_with_report(
     Bw = _code_design(prob, L)
     start = _penalised(prob, Bw, L, codes, hp.mu, hp.lam)
     method = _l_step_method(prob, K)
+    hp = replace(hp, bandwidth=prob.bandwidth, extrapolate=_resolve_extrapolate(prob, hp))
     t2 = time.perf_counter()
     rounds = (_rounds_dual if method == "dual" else _rounds_primal)(prob, hp, L, codes, Bw, start)
     t3 = time.perf_counter()
@@ -1745,7 +1904,7 @@ def fit_with_report(
         S=rounds.codes.T,
         centres=prob.centres,
         task_names=prob.names,
-        hyperparameters=replace(hp, bandwidth=prob.bandwidth),
+        hyperparameters=hp,
         objective_history=np.array(rounds.history),
         change_history=np.array(rounds.changes),
         converged=rounds.converged,

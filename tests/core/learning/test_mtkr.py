@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 import math
+from dataclasses import replace
 from typing import TypedDict
 
 import numpy as np
@@ -92,12 +93,13 @@ def tight(latent_k: int) -> MTKRHyperparameters:
     return MTKRHyperparameters(latent_k=latent_k, mu=1e-6, lam=1e-6, ridge=1e-6, tol=1e-8, max_iter=2000)
 
 
+@pytest.mark.parametrize("extrapolate", [False, True])
 @pytest.mark.parametrize("seed", [0, 1, 4])
-def test_planted_model_recovered_to_the_noise_floor(seed: int) -> None:
+def test_planted_model_recovered_to_the_noise_floor(seed: int, extrapolate: bool) -> None:
     sigma = 0.01
     sizes = Sizes(n_tasks=30, n_views=10, m_x=3, m_y=2, latent_k=2)
     tasks, tests, _, _ = planted(np.random.default_rng(seed), sigma=sigma, n_test=20, **sizes)
-    model = fit(tasks, tight(2))
+    model = fit(tasks, replace(tight(2), extrapolate=extrapolate))
     assert model.converged
     err = np.concatenate([model.predict_task(k, X) - Y for k, (X, Y) in enumerate(tests)])
     assert np.sqrt(np.mean(err**2)) <= noise_floor(sigma, **sizes)
@@ -304,7 +306,16 @@ def test_lasso_descent_alone_converges_from_a_wrong_support() -> None:
 # found by CI: a basis column that predicts almost nothing for a one-view task made the lasso's support
 # solve numerically singular, and its huge solution passed the value check (F 16 -> 2e21)
 @example(
-    seed=220, n_tasks=4, n_views=1, m_x=2, m_y=3, design="linear", log_mu=0.0, log_lam=0.0, k_fraction=1.0
+    seed=220,
+    n_tasks=4,
+    n_views=1,
+    m_x=2,
+    m_y=3,
+    design="linear",
+    log_mu=0.0,
+    log_lam=0.0,
+    k_fraction=1.0,
+    extrapolate=False,
 )
 @given(
     seed=st.integers(0, 2**32 - 1),
@@ -316,6 +327,7 @@ def test_lasso_descent_alone_converges_from_a_wrong_support() -> None:
     log_mu=st.floats(-5, 0),
     log_lam=st.floats(-5, 0),
     k_fraction=st.floats(0, 1),
+    extrapolate=st.sampled_from([None, False, True]),
 )
 def test_objective_never_increases(
     seed: int,
@@ -327,6 +339,7 @@ def test_objective_never_increases(
     log_mu: float,
     log_lam: float,
     k_fraction: float,
+    extrapolate: bool | None,
 ) -> None:
     rng = np.random.default_rng(seed)
     tasks = [
@@ -340,7 +353,15 @@ def test_objective_never_increases(
     ]
     d = n_design_terms(m_x, design) * m_y
     K = 1 + round(k_fraction * (min(n_tasks, d) - 1))
-    hp = MTKRHyperparameters(latent_k=K, mu=10**log_mu, lam=10**log_lam, design=design, max_iter=15, tol=0.0)
+    hp = MTKRHyperparameters(
+        latent_k=K,
+        mu=10**log_mu,
+        lam=10**log_lam,
+        design=design,
+        max_iter=15,
+        tol=0.0,
+        extrapolate=extrapolate,
+    )
     model = fit(tasks, hp)
     F = model.objective_history
     assert len(F) == model.n_iter + 1 <= 16
@@ -424,6 +445,72 @@ def test_fit_is_deterministic() -> None:
     np.testing.assert_array_equal(a.L, b.L)
     np.testing.assert_array_equal(a.S, b.S)
     np.testing.assert_array_equal(a.objective_history, b.objective_history)
+
+
+@pytest.mark.parametrize(
+    ("design", "n_tasks", "n_views", "latent_k"),
+    [("quadratic", 6, 4, 2), ("linear", 20, 4, 4), ("quadratic", 12, 5, 3)],
+)
+def test_extrapolated_rounds_are_the_same_in_the_primal_and_the_dual_form(
+    monkeypatch: pytest.MonkeyPatch, design: Design, n_tasks: int, n_views: int, latent_k: int
+) -> None:
+    # the Python loop of _rounds_primal and the compiled _dual_rounds take the same steps, refused ones
+    # included, so their fits differ by rounding only
+    tasks, _, _, _ = planted(
+        np.random.default_rng(n_tasks), n_tasks=n_tasks, n_views=n_views, m_x=3, m_y=2, latent_k=2, sigma=0.05
+    )
+    hp = MTKRHyperparameters(latent_k=latent_k, design=design, extrapolate=True, max_iter=200)
+    fits = {}
+    for method in ("primal", "dual"):
+        monkeypatch.setattr(mtkr, "_l_step_method", lambda prob, K, method=method: method)
+        fits[method] = fit_with_report(tasks, hp)
+    (primal, primal_report), (dual, dual_report) = fits["primal"], fits["dual"]
+    assert (primal_report.l_step_method, dual_report.l_step_method) == ("primal", "dual")
+    assert primal.n_iter == dual.n_iter and primal.converged == dual.converged
+    np.testing.assert_allclose(primal.objective_history, dual.objective_history, rtol=1e-9)
+    W_primal, W_dual = np.asarray(primal.L) @ primal.S, np.asarray(dual.L) @ dual.S
+    assert np.linalg.norm(W_primal - W_dual) <= 1e-8 * np.linalg.norm(W_dual)
+
+
+def test_extrapolation_stops_sooner_as_close_to_a_tighter_fit_and_on_a_plain_round() -> None:
+    # a problem whose plain alternation creeps (40 tasks sharing 3 columns, 15 quadratic terms): with
+    # extrapolation the stopping rule is met in 9 rounds instead of 15, and the answer is as far from
+    # a fit run 10 times tighter (3,000 rounds) as the plain one is
+    tasks, _, _, _ = planted(
+        np.random.default_rng(3), n_tasks=40, n_views=6, m_x=4, m_y=2, latent_k=3, sigma=0.05
+    )
+    hp = MTKRHyperparameters(latent_k=3, design="quadratic")
+    plain, extrapolated = (
+        fit(tasks, replace(hp, extrapolate=False)),
+        fit(tasks, replace(hp, extrapolate=True)),
+    )
+    tighter = fit(tasks, replace(hp, tol=hp.tol / 10, max_iter=5000, extrapolate=True))
+    assert plain.converged and extrapolated.converged and tighter.converged
+    assert extrapolated.n_iter < plain.n_iter
+
+    def distance(model: MTKRModel) -> float:
+        W, W_tight = np.asarray(model.L) @ model.S, np.asarray(tighter.L) @ tighter.S
+        return float(np.linalg.norm(W - W_tight) / np.linalg.norm(W_tight))
+
+    assert distance(extrapolated) <= 1.1 * distance(plain)
+    # tol watches the plain round's move, and that round's end is what is returned
+    assert extrapolated.change_history[-1] <= hp.tol < extrapolated.change_history[-2]
+    assert objective(extrapolated, tasks) == pytest.approx(extrapolated.objective_history[-1], rel=1e-12)
+    F = extrapolated.objective_history
+    assert np.all(np.diff(F) <= 1e-12 * np.abs(F[:-1]))
+
+
+def test_extrapolation_is_on_by_default_where_the_l_step_is_over_determined() -> None:
+    # N >= p K weighted views: 40 x 6 = 240 views, p K = 15 x 3 (quadratic, m_x = 4)
+    tasks, _, _, _ = planted(
+        np.random.default_rng(3), n_tasks=40, n_views=6, m_x=4, m_y=2, latent_k=3, sigma=0.05
+    )
+    hp = MTKRHyperparameters(latent_k=3, max_iter=5)
+    assert fit(tasks, hp).hyperparameters.extrapolate is True
+    assert fit(tasks[:7], hp).hyperparameters.extrapolate is False  # 42 views < 45
+    assert fit(tasks, replace(hp, extrapolate=False)).hyperparameters.extrapolate is False
+    on = fit(tasks, replace(hp, extrapolate=True))
+    np.testing.assert_array_equal(fit(tasks, hp).L, on.L)
 
 
 def test_fit_report_names_the_l_step_form() -> None:
@@ -534,11 +621,20 @@ def test_arrays_round_trip_exactly_without_pickle(model: MTKRModel) -> None:
     )
 
 
+def test_a_format_1_model_reads_as_a_plain_fit(model: MTKRModel) -> None:
+    # written before extrapolation existed: no such hyperparameter, and every fit was plain alternation
+    arrays, meta = model.to_arrays(), model.metadata()
+    old_hp = {k: v for k, v in meta["hyperparameters"].items() if k != "extrapolate"}
+    again = MTKRModel.from_arrays(arrays, {**meta, "format_version": 1, "hyperparameters": old_hp})
+    assert again.hyperparameters.extrapolate is False
+    assert again.hyperparameters == replace(model.hyperparameters, extrapolate=False)
+
+
 def test_from_arrays_refuses_foreign_or_broken_input(model: MTKRModel) -> None:
     arrays, meta = model.to_arrays(), model.metadata()
     with pytest.raises(InvalidInputError, match=r"arrays is missing \['S'\]"):
         MTKRModel.from_arrays({k: v for k, v in arrays.items() if k != "S"}, meta)
-    with pytest.raises(InvalidInputError, match="expected 'mtkr' version 1"):
+    with pytest.raises(InvalidInputError, match="expected 'mtkr' version 1 or 2"):
         MTKRModel.from_arrays(arrays, {**meta, "format_version": 99})
     with pytest.raises(InvalidInputError, match="must be float64"):
         MTKRModel.from_arrays({**arrays, "L": arrays["L"].astype(np.float32)}, meta)
@@ -589,6 +685,7 @@ def test_fit_refuses_inconsistent_tasks() -> None:
         ({"design": "cubic"}, "design must be one of"),
         ({"max_iter": 1.5}, "max_iter must be an integer"),
         ({"tol": -1.0}, "tol must be >= 0"),
+        ({"extrapolate": 1}, "extrapolate must be true, false or None"),
     ],
 )
 def test_hyperparameters_are_checked(change: dict[str, object], message: str) -> None:

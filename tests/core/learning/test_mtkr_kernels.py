@@ -243,6 +243,77 @@ def test_spd_solve_kernel_refuses_an_indefinite_matrix() -> None:
         mtkr._spd_solve_kernel(np.array([[1.0, 2.0], [2.0, 1.0]]), np.ones((2, 1)))
 
 
+def _spd(rng: np.random.Generator, n: int, cond: float) -> FloatArray:
+    """A symmetric positive definite matrix (Fortran order) with eigenvalues from 1 to cond."""
+    Q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    return np.asfortranarray((Q * np.geomspace(1.0, cond, n)) @ Q.T)
+
+
+@pytest.mark.parametrize("cond", [1e2, 1e5, 4.5e6])  # 4.5e6: the bench's 1,000-object system
+def test_refined_solve_is_as_accurate_as_the_float64_factor(
+    monkeypatch: pytest.MonkeyPatch, cond: float
+) -> None:
+    rng = np.random.default_rng(int(cond))
+    n = 300
+    A = _spd(rng, n, cond)
+    rhs = rng.normal(size=(n, 4))
+    exact = np.linalg.solve(A, rhs)
+    calls: list[int] = []
+    float64 = mtkr._spd_solve
+
+    def counted(A: FloatArray, b: FloatArray) -> FloatArray:
+        calls.append(1)
+        return float64(A, b)
+
+    monkeypatch.setattr(mtkr, "_spd_solve", counted)
+    kept = A.copy(order="F")
+    x = mtkr._spd_solve_refined(A, rhs, np.empty((n, n), dtype=np.float32, order="F"))
+    assert not calls  # no fallback: float32 factored it and the steps converged
+    np.testing.assert_array_equal(A, kept)
+    # as near the exact solution as a float64 factor's error bound, cond(A) eps64
+    direct = float64(A.copy(order="F"), np.asfortranarray(rhs))
+    scale = np.linalg.norm(exact)
+    assert np.linalg.norm(x - exact) <= max(10 * np.linalg.norm(direct - exact), 100 * cond * 2.2e-16 * scale)
+
+
+def test_refined_solve_falls_back_to_float64_where_float32_cannot_factor(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    rng = np.random.default_rng(11)
+    n = 200
+    A = _spd(rng, n, 1e12)  # float32 sees a singular (or indefinite) matrix
+    rhs = rng.normal(size=(n, 3))
+    calls: list[int] = []
+    float64 = mtkr._spd_solve
+
+    def counted(A: FloatArray, b: FloatArray) -> FloatArray:
+        calls.append(1)
+        return float64(A, b)
+
+    monkeypatch.setattr(mtkr, "_spd_solve", counted)
+    expected = float64(A.copy(order="F"), np.asfortranarray(rhs))
+    x = mtkr._spd_solve_refined(A.copy(order="F"), rhs, np.empty((n, n), dtype=np.float32, order="F"))
+    assert calls == [1]
+    np.testing.assert_array_equal(x, expected)
+
+
+def test_primal_buffers_hold_a_float32_factor_only_for_large_systems(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert mtkr._PrimalBuffers.allocate(100, 8).factor is None  # 800 unknowns
+    factor = mtkr._PrimalBuffers.allocate(325, 8).factor  # 2,600: the bench's 1,000-object system
+    assert factor is not None and factor.dtype == np.float32 and factor.flags.f_contiguous
+    # the L step through the refined solve is the float64 one, to rounding
+    tasks = _tasks(np.random.default_rng(8), 12, 6, 3, 2)
+    hp = MTKRHyperparameters(latent_k=4, mu=0.01, lam=1e-3, bandwidth=0.5)
+    prob = mtkr._prepare(tasks, hp)
+    codes = np.random.default_rng(9).normal(size=(12, 4))
+    float64 = mtkr._l_step_primal(prob, codes, hp.lam)
+    monkeypatch.setattr(mtkr, "_MIXED_PRECISION_MIN", 1)
+    buffers = mtkr._PrimalBuffers.allocate(prob.p, 4)
+    assert buffers.factor is not None
+    refined = mtkr._l_step_primal(prob, codes, hp.lam, buffers)
+    np.testing.assert_allclose(refined, float64, rtol=1e-9, atol=1e-12 * np.abs(float64).max())
+
+
 def test_relative_change_equals_the_difference_of_the_products() -> None:
     rng = np.random.default_rng(4)
     L, L_old = rng.normal(size=(40, 3)), rng.normal(size=(40, 3))
