@@ -199,8 +199,10 @@ class Hyperparameters(TypedDict, total=False):
     lam: float
     bandwidth_factor: float
     design: Literal["constant", "linear", "quadratic"]
+    extrapolate: bool
     d_thd: float
     gamma: float
+    shortlist: int
 
 
 _CAGE_KEYS = frozenset(CageOptions.__annotations__)

@@ -76,14 +76,19 @@ def test_unknown_version_and_missing_store_are_one_line_errors(
     assert len(err) == 1 and "default" in err[0]
 
 
-def test_train_eval_and_the_api_offer_the_same_hyperparameters() -> None:
+def test_train_eval_the_api_and_the_client_offer_the_same_hyperparameters() -> None:
     from app.api.schemas import Hyperparameters
     from app.cli import build_parser
+    from app.client import Hyperparameters as ClientHyperparameters
     from app.training import HYPERPARAMETER_NAMES, hyperparameters
 
     assert set(Hyperparameters.model_fields) == set(HYPERPARAMETER_NAMES)
+    assert set(ClientHyperparameters.__annotations__) == set(HYPERPARAMETER_NAMES)
     for command in ("train", "eval"):
         args = build_parser().parse_args([command, "--latent-k", "3", "--gamma", "8"])
         hp, zs = hyperparameters(args)
-        assert (hp.latent_k, zs.gamma) == (3, 8.0)
+        assert (hp.latent_k, zs.gamma, hp.extrapolate) == (3, 8.0, None)
         assert {name for name in HYPERPARAMETER_NAMES if hasattr(args, name)} == set(HYPERPARAMETER_NAMES)
+        for flag, value in (("--extrapolate", True), ("--no-extrapolate", False)):
+            hp, _ = hyperparameters(build_parser().parse_args([command, flag]))
+            assert hp.extrapolate is value

@@ -109,6 +109,11 @@ class Hyperparameters(BaseModel):
     lam: float | None = Field(None, ge=0, le=1e3, allow_inf_nan=False)
     bandwidth_factor: float | None = Field(None, gt=0, le=1e3, allow_inf_nan=False)
     design: Literal["constant", "linear", "quadratic"] | None = None
+    extrapolate: bool | None = Field(
+        None,
+        description="extrapolated rounds (MTKRHyperparameters.extrapolate; default: on where the views "
+        "outnumber the L step's unknowns)",
+    )
     d_thd: float | None = Field(None, gt=0, le=100, allow_inf_nan=False)
     gamma: float | None = Field(None, gt=0, le=1e3, allow_inf_nan=False)
     shortlist: int | None = Field(

@@ -289,7 +289,9 @@ def run(args: argparse.Namespace) -> int:
         json.dump(doc, sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
         return 0
-    hp_text = ", ".join(f"{k} {v}" for k, v in hp.as_dict().items() if v is not None)
+    # (an unset extrapolate is decided per fit: on where the views outnumber the L step's unknowns)
+    settings = {**hp.as_dict(), "extrapolate": "auto" if hp.extrapolate is None else hp.extrapolate}
+    hp_text = ", ".join(f"{k} {v}" for k, v in settings.items() if v is not None)
     print(f"MTKR: {hp_text}")
     print(f"zero shot: d_thd {zs.d_thd:g}, gamma {zs.gamma:g}, shortlist {zs.shortlist}")
     print()

@@ -43,6 +43,13 @@ def add_hyperparameter_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--lam", type=non_negative, default=None, help="Frobenius weight on the basis L")
     g.add_argument("--bandwidth-factor", type=positive, default=None, metavar="F", help="kernel width")
     g.add_argument("--design", choices=["constant", "linear", "quadratic"], default=None)
+    g.add_argument(
+        "--extrapolate",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="try a step past each round's end, kept where it lowers the objective (default: on where "
+        "the views outnumber the unknowns of the L step, i.e. large knowledge bases)",
+    )
     g.add_argument("--d-thd", type=positive, default=None, metavar="D", help="similarity threshold")
     g.add_argument("--gamma", type=positive, default=None, help="similarity weight exponent")
     g.add_argument(

@@ -34,7 +34,7 @@ __all__ = [
 ]
 
 #: The MTKR and zero-shot settings a user may set when training (CLI flags, the API's body).
-MTKR_NAMES = ("latent_k", "mu", "lam", "bandwidth_factor", "design")
+MTKR_NAMES = ("latent_k", "mu", "lam", "bandwidth_factor", "design", "extrapolate")
 ZERO_SHOT_NAMES = ("d_thd", "gamma", "shortlist")
 HYPERPARAMETER_NAMES = MTKR_NAMES + ZERO_SHOT_NAMES
 
