@@ -18,7 +18,7 @@ from app.training import load_predictor
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "model_store"
 # the command that built the shipped version (also in model_store/README.md)
-BUILD = ["train", "--kb", "paper", "--shortlist", "12", "--created-at", "2026-12-14T00:00:00.000Z"]
+BUILD = ["train", "--kb", "paper", "--shortlist", "12", "--created-at", "2026-12-21T00:00:00.000Z"]
 # where the BLAS differs: the fit is a few hundred alternating solves, each exact to ~1e-15 relative
 REBUILD_RTOL, REBUILD_ATOL = 1e-6, 1e-9
 
@@ -54,6 +54,13 @@ def test_train_rebuilds_the_shipped_version_bit_for_bit(tmp_path: Path) -> None:
     rebuilt = run.stdout.strip()
     assert rebuilt == "v0001" == version  # the shipped store holds the one version built this way
     theirs, ours = shipped.versions_dir / version, tmp_path / "versions" / rebuilt
+    differing = _views_rendered_differently(theirs, ours)
+    if differing:
+        pytest.skip(
+            f"{len(differing)} of the knowledge base's views render differently on this CPU, by float noise "
+            f"only (each within IoU 1e-4 of a shipped view of its object: {', '.join(differing)}): a "
+            "model fitted to other labels cannot be compared with the shipped one"
+        )
     if _digest(theirs / "arrays.npz") == _digest(ours / "arrays.npz"):
         assert _digest(theirs / "manifest.json") == _digest(ours / "manifest.json")
         return
@@ -80,3 +87,66 @@ def _without_checksums(doc: object) -> object:
     if isinstance(doc, list):
         return [_without_checksums(v) for v in doc]
     return doc
+
+
+def _views_rendered_differently(theirs: Path, ours: Path) -> list[str]:
+    """The rebuilt views whose content differs from the shipped ones, after checking that the difference
+    is float noise: the same objects with the same number of views, and every view of each within IoU
+    1e-4 of some view of the same object on the other side (near-tied poses may swap places, and an
+    outline may start at another vertex). Fails on anything larger: that is a change of the rendering.
+    """
+    from shapely.geometry import Polygon
+
+    def views(folder: Path) -> tuple[list[tuple[str, str]], dict[str, Polygon]]:
+        doc = json.loads((folder / "manifest.json").read_text())
+        named = [
+            (v["name"], v["hash"]) for o in doc["metadata"]["knowledge_base"]["objects"] for v in o["views"]
+        ]
+        with np.load(folder / "arrays.npz", allow_pickle=False) as z:
+            offsets, points = z["view_offsets"], z["view_points"]
+            outlines = {
+                str(name): Polygon(points[offsets[i] : offsets[i + 1]])
+                for i, name in enumerate(z["view_names"])
+            }
+        return named, outlines
+
+    (shipped, shipped_outlines), (rebuilt, rebuilt_outlines) = views(theirs), views(ours)
+    assert [name for name, _ in shipped] == [name for name, _ in rebuilt]
+    differing = [name for (name, a), (_, b) in zip(shipped, rebuilt, strict=True) if a != b]
+
+    def nearest(outline: Polygon, others: dict[str, Polygon], obj: str) -> float:
+        ious = [
+            outline.intersection(o).area / outline.union(o).area
+            for name, o in others.items()
+            if name.split("/")[0] == obj
+        ]
+        return float(max(ious))
+
+    for name in differing:
+        obj = name.split("/")[0]
+        assert nearest(rebuilt_outlines[name], shipped_outlines, obj) >= 1 - 1e-4, name
+        assert nearest(shipped_outlines[name], rebuilt_outlines, obj) >= 1 - 1e-4, name
+    return differing
+
+
+def test_the_rebuild_check_tells_float_noise_from_a_change_of_the_rendering(tmp_path: Path) -> None:
+    theirs = SHIPPED / "versions" / "v0001"
+
+    def variant(name: str, scale: float) -> Path:
+        folder = tmp_path / name
+        folder.mkdir()
+        doc = json.loads((theirs / "manifest.json").read_text())
+        doc["metadata"]["knowledge_base"]["objects"][1]["views"][0]["hash"] = "0" * 64
+        (folder / "manifest.json").write_text(json.dumps(doc))
+        with np.load(theirs / "arrays.npz", allow_pickle=False) as z:
+            arrays = {key: z[key] for key in z.files}
+        lo, hi = arrays["view_offsets"][[5, 6]]  # cup/view0
+        points = arrays["view_points"]
+        centre = points[lo:hi].mean(axis=0)
+        points[lo:hi] = centre + scale * (points[lo:hi] - centre)
+        np.savez(folder / "arrays.npz", **arrays)
+        return folder
+
+    assert _views_rendered_differently(theirs, variant("noise", 1 + 1e-12)) == ["cup/view0"]
+    with pytest.raises(AssertionError, match="cup/view0"):
+        _views_rendered_differently(theirs, variant("change", 1.01))
