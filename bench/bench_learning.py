@@ -10,7 +10,10 @@
    ||W - W_old|| / ||W_old||, W = L S, how far apart the two fits are (rounding only: the same rounds
    of the same exact steps).
    Rows with a fixed number of rounds also give ||W - W_default|| / ||W_default|| against the same data
-   fitted with the default stopping rule: how far from it that budget stops.
+   fitted plainly with the default stopping rule: how far from it that budget stops. Extrapolated rows
+   (``MTKRHyperparameters.extrapolate``: by default on where the views outnumber the L step's p K
+   unknowns, so on for the 1,000-object rows and off for the 16-view ones) give the same gap, and
+   have no reference columns (the reference fit has no extrapolation).
 2. Zero-shot prediction without the shape context (bar 2 ms): ``predict_zero_shot`` for one new
    view from task weights (Eq. 9, 12), median over many calls.
 
@@ -77,6 +80,7 @@ class FitCase:
     latent_k: int
     large: bool
     max_iter: int | None = None  # None: the default stopping rule (tol, max_iter)
+    extrapolate: bool | None = None  # None: the default rule (on where N >= p K)
 
 
 SMALL, LARGE = "16 views (4 x 4)", "8,000 views (1,000 x 8)"
@@ -85,9 +89,12 @@ CASES = (
     FitCase(SMALL, 4, 4, "quadratic", 4, False),
     FitCase(SMALL, 4, 4, "linear", 2, False),
     FitCase(SMALL, 4, 4, "quadratic", 2, False, max_iter=10),
+    FitCase(SMALL, 4, 4, "quadratic", 2, False, extrapolate=True),
+    FitCase(LARGE, 1000, 8, "linear", 8, True, extrapolate=False),
     FitCase(LARGE, 1000, 8, "linear", 8, True),
+    FitCase(LARGE, 1000, 8, "quadratic", 8, True, extrapolate=False),
     FitCase(LARGE, 1000, 8, "quadratic", 8, True),
-    FitCase(LARGE, 1000, 8, "quadratic", 8, True, max_iter=10),
+    FitCase(LARGE, 1000, 8, "quadratic", 8, True, max_iter=10, extrapolate=False),
 )
 
 
@@ -100,6 +107,7 @@ class FitRow:
     rounds: int
     converged: bool
     l_step: str
+    extrapolated: bool
     old_median_ms: float | None = None  # the reference fit (bench/mtkr_reference.py), same process
     old_rounds: int | None = None
     old_gap: float | None = None  # ||W - W_old|| / ||W_old||
@@ -143,12 +151,13 @@ def knowledge_base(
 
 def time_fit(case: FitCase, repeats: int, seed: int, reference: bool) -> tuple[FitRow, MTKRModel]:
     tasks = knowledge_base(np.random.default_rng(seed), case.n_tasks, case.n_views)
-    hp = MTKRHyperparameters(latent_k=case.latent_k, design=case.design)
+    hp = MTKRHyperparameters(latent_k=case.latent_k, design=case.design, extrapolate=case.extrapolate)
     if case.max_iter is not None:
         hp = replace(hp, max_iter=case.max_iter, tol=0.0)
     # warm-up: page faults, BLAS buffers, loading the compiled kernels; one round only when large
     warm = replace(hp, max_iter=1) if case.large else hp
-    fit_with_report(tasks, warm)
+    extrapolated = bool(fit_with_report(tasks, warm)[0].hyperparameters.extrapolate)
+    reference = reference and not extrapolated  # the reference fit has no extrapolation
     if reference:
         reference_fit(tasks, warm)
     times, old_times = [], []
@@ -174,6 +183,7 @@ def time_fit(case: FitCase, repeats: int, seed: int, reference: bool) -> tuple[F
         rounds=model.n_iter,
         converged=model.converged,
         l_step=report.l_step_method,
+        extrapolated=extrapolated,
         old_median_ms=statistics.median(old_times) if old_times else None,
         old_rounds=old.n_iter if old is not None else None,
         old_gap=gap,
@@ -260,7 +270,7 @@ def main(argv: list[str] | None = None) -> None:
         zero_shot.append((case, *time_zero_shot(model, args.calls, args.seed)))
         W = np.asarray(model.L) @ np.asarray(model.S)
         key = (case.n_tasks, case.design, case.latent_k)
-        if case.max_iter is None:
+        if case.max_iter is None and not row.extrapolated:
             reference[key] = W
         elif key in reference:
             drift[case] = float(np.linalg.norm(W - reference[key]) / np.linalg.norm(reference[key]))
@@ -280,6 +290,7 @@ def main(argv: list[str] | None = None) -> None:
                 r.case.design,
                 str(r.case.latent_k),
                 "default" if r.case.max_iter is None else f"{r.case.max_iter} rounds",
+                ("yes" if r.extrapolated else "no") + (" (default)" if r.case.extrapolate is None else ""),
                 str(r.repeats),
                 _duration(r.median_ms, r.case.large),
                 _duration(r.min_ms, r.case.large),
@@ -301,6 +312,7 @@ def main(argv: list[str] | None = None) -> None:
             "design",
             "K",
             "stopping",
+            "extrapolated",
             "repeats",
             "median",
             "min",
@@ -319,7 +331,8 @@ def main(argv: list[str] | None = None) -> None:
     rows = [
         [
             f"{c.n_tasks} tasks, {c.design}, K = {c.latent_k}"
-            + ("" if c.max_iter is None else f", {c.max_iter} rounds"),
+            + ("" if c.max_iter is None else f", {c.max_iter} rounds")
+            + ({None: "", True: ", extrapolated", False: ", plain"}[c.extrapolate]),
             str(args.calls),
             f"{1e3 * med:.1f} us",
             f"{1e3 * low:.1f} us",

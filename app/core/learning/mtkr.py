@@ -135,8 +135,9 @@ the design rows (B_i is linear in L). F still never increases. ``tol`` watches t
 returns Y_t, not a step past it. (An earlier attempt that watched the move to Z_t took 72 rounds
 instead of 54 on the bench's quadratic problem: the steps past a round move W further by design.)
 On bench/bench_learning.py's planted data (1,000 objects x 8 views) it took the quadratic design
-from 54 rounds to 26 and the linear one from 255 to 88, to answers as far from a fit run to
-tol = 1e-7 as the plain ones (quadratic: ||W - W_tight|| / ||W_tight|| = 8.0e-3 against 7.9e-3). It
+from 54 rounds to 26 and the linear one from 255 to 88; the quadratic answer is as far from a much
+longer fit (400 rounds towards tol = 1e-7) as the plain one (||W - W_long|| / ||W_long|| = 8.0e-3
+against 7.9e-3). It
 does not always shorten a fit. Where plain alternation creeps along a valley of F and stops on the
 rule because each round moves W little (small planted problems with a shared basis), extrapolation
 keeps descending the valley and can take more rounds to a lower F: 220-360 rounds to F 0.816-0.817
