@@ -137,12 +137,11 @@ instead of 54 on the bench's quadratic problem: the steps past a round move W fu
 On bench/bench_learning.py's planted data (1,000 objects x 8 views) it took the quadratic design
 from 54 rounds to 26 and the linear one from 255 to 88; the quadratic answer is as far from a much
 longer fit (400 rounds towards tol = 1e-7) as the plain one (||W - W_long|| / ||W_long|| = 8.0e-3
-against 7.9e-3). It
-does not always shorten a fit. Where plain alternation creeps along a valley of F and stops on the
-rule because each round moves W little (small planted problems with a shared basis), extrapolation
-keeps descending the valley and can take more rounds to a lower F: 220-360 rounds to F 0.816-0.817
-against 35 to 0.823 on 50 planted tasks (quadratic, K = 4: 400 views for p K = 1,300 unknowns per
-output). That is the regime of the "Stopping and convergence" section, fewer label values than basis
+against 7.9e-3). It does not always shorten a fit. Where plain alternation creeps along a valley of
+F and stops on the rule because each round moves W little (small planted problems with a shared
+basis), extrapolation keeps descending the valley and can take more rounds to a lower F: 270 rounds
+to F 0.817 against 35 to 0.823 on the bench's data for 50 objects (quadratic, K = 4: 400 views for
+p K = 1,300 unknowns per output). That is the regime of the "Stopping and convergence" section, fewer label values than basis
 entries, where the penalties alone choose among near-interpolants. Hence the default (``extrapolate``
 None): on where the L step is over-determined, N >= p K weighted views (the bench's 8,000 views
 against 2,600 and 200 unknowns), off below it. The paper-sized knowledge bases, the shipped model and
