@@ -141,9 +141,9 @@ against 7.9e-3). It does not always shorten a fit. Where plain alternation creep
 F and stops on the rule because each round moves W little (small planted problems with a shared
 basis), extrapolation keeps descending the valley and can take more rounds to a lower F: 270 rounds
 to F 0.817 against 35 to 0.823 on the bench's data for 50 objects (quadratic, K = 4: 400 views for
-p K = 1,300 unknowns per output). That is the regime of the "Stopping and convergence" section, fewer label values than basis
-entries, where the penalties alone choose among near-interpolants. Hence the default (``extrapolate``
-None): on where the L step is over-determined, N >= p K weighted views (the bench's 8,000 views
+p K = 1,300 unknowns per output). That is the regime of the "Stopping and convergence" section,
+fewer label values than basis entries, where the penalties alone choose among near-interpolants.
+Hence the default (``extrapolate`` None): on where the L step is over-determined, N >= p K weighted views (the bench's 8,000 views
 against 2,600 and 200 unknowns), off below it. The paper-sized knowledge bases, the shipped model and
 every fit of docs/learning.md's evaluation (27-101 views against 1,300 unknowns) are therefore the
 plain alternation, as before; ``extrapolate`` True or False overrides the rule.

@@ -249,51 +249,47 @@ def _spd(rng: np.random.Generator, n: int, cond: float) -> FloatArray:
     return np.asfortranarray((Q * np.geomspace(1.0, cond, n)) @ Q.T)
 
 
+FLOAT64_SOLVE = mtkr._spd_solve
+
+
+@pytest.fixture
+def fallbacks(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """One entry per call of the float64 solve (the refined solve's fallback)."""
+    calls: list[int] = []
+
+    def counted(A: FloatArray, b: FloatArray) -> FloatArray:
+        calls.append(1)
+        return FLOAT64_SOLVE(A, b)
+
+    monkeypatch.setattr(mtkr, "_spd_solve", counted)
+    return calls
+
+
 @pytest.mark.parametrize("cond", [1e2, 1e5, 4.5e6])  # 4.5e6: the bench's 1,000-object system
-def test_refined_solve_is_as_accurate_as_the_float64_factor(
-    monkeypatch: pytest.MonkeyPatch, cond: float
-) -> None:
+def test_refined_solve_is_as_accurate_as_the_float64_factor(fallbacks: list[int], cond: float) -> None:
     rng = np.random.default_rng(int(cond))
     n = 300
     A = _spd(rng, n, cond)
     rhs = rng.normal(size=(n, 4))
     exact = np.linalg.solve(A, rhs)
-    calls: list[int] = []
-    float64 = mtkr._spd_solve
-
-    def counted(A: FloatArray, b: FloatArray) -> FloatArray:
-        calls.append(1)
-        return float64(A, b)
-
-    monkeypatch.setattr(mtkr, "_spd_solve", counted)
     kept = A.copy(order="F")
     x = mtkr._spd_solve_refined(A, rhs, np.empty((n, n), dtype=np.float32, order="F"))
-    assert not calls  # no fallback: float32 factored it and the steps converged
+    assert not fallbacks  # no fallback: float32 factored it and the steps converged
     np.testing.assert_array_equal(A, kept)
     # as near the exact solution as a float64 factor's error bound, cond(A) eps64
-    direct = float64(A.copy(order="F"), np.asfortranarray(rhs))
+    direct = FLOAT64_SOLVE(A.copy(order="F"), np.asfortranarray(rhs))
     scale = np.linalg.norm(exact)
     assert np.linalg.norm(x - exact) <= max(10 * np.linalg.norm(direct - exact), 100 * cond * 2.2e-16 * scale)
 
 
-def test_refined_solve_falls_back_to_float64_where_float32_cannot_factor(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_refined_solve_falls_back_to_float64_where_float32_cannot_factor(fallbacks: list[int]) -> None:
     rng = np.random.default_rng(11)
     n = 200
     A = _spd(rng, n, 1e12)  # float32 sees a singular (or indefinite) matrix
     rhs = rng.normal(size=(n, 3))
-    calls: list[int] = []
-    float64 = mtkr._spd_solve
-
-    def counted(A: FloatArray, b: FloatArray) -> FloatArray:
-        calls.append(1)
-        return float64(A, b)
-
-    monkeypatch.setattr(mtkr, "_spd_solve", counted)
-    expected = float64(A.copy(order="F"), np.asfortranarray(rhs))
+    expected = FLOAT64_SOLVE(A.copy(order="F"), np.asfortranarray(rhs))
     x = mtkr._spd_solve_refined(A.copy(order="F"), rhs, np.empty((n, n), dtype=np.float32, order="F"))
-    assert calls == [1]
+    assert fallbacks == [1]
     np.testing.assert_array_equal(x, expected)
 
 
