@@ -128,25 +128,26 @@ The rounds run in one of two ways, by the L-step form:
 Extrapolation (``MTKRHyperparameters.extrapolate``)
 ---------------------------------------------------
 Fewer rounds, each still a descent step. After round t has taken (L, S) from X_(t-1) to Y_t, the
-point Z_t = Y_t + beta (Y_t - X_(t-1)), balanced, replaces Y_t when F(Z_t) < F(Y_t); beta starts at 1,
-grows by 1.5 after a kept step (to at most 8) and halves after a refused one. Z_t costs no pass over
-the design rows (B_i is linear in L). F still never increases. ``tol`` watches the plain round's move
-||W(Y_t) - W(X_(t-1))||, the test of a fixed point of the alternation, and the round that meets it
-returns Y_t, not a step past it. (An earlier attempt that watched the move to Z_t took 72 rounds
-instead of 54 on the bench's quadratic problem: the steps past a round move W further by design.)
-On bench/bench_learning.py's planted data (1,000 objects x 8 views) it took the quadratic design
-from 54 rounds to 26 and the linear one from 255 to 88; the quadratic answer is as far from a much
-longer fit (400 rounds towards tol = 1e-7) as the plain one (||W - W_long|| / ||W_long|| = 8.0e-3
-against 7.9e-3). It does not always shorten a fit. Where plain alternation creeps along a valley of
-F and stops on the rule because each round moves W little (small planted problems with a shared
-basis), extrapolation keeps descending the valley and can take more rounds to a lower F: 270 rounds
-to F 0.817 against 35 to 0.823 on the bench's data for 50 objects (quadratic, K = 4: 400 views for
-p K = 1,300 unknowns per output). That is the regime of the "Stopping and convergence" section,
-fewer label values than basis entries, where the penalties alone choose among near-interpolants.
-Hence the default (``extrapolate`` None): on where the L step is over-determined, N >= p K weighted views (the bench's 8,000 views
-against 2,600 and 200 unknowns), off below it. The paper-sized knowledge bases, the shipped model and
-every fit of docs/learning.md's evaluation (27-101 views against 1,300 unknowns) are therefore the
-plain alternation, as before; ``extrapolate`` True or False overrides the rule.
+point Z_t = Y_t + beta (Y_t - X_(t-1)), balanced, replaces Y_t when F(Z_t) < F(Y_t); beta starts at
+1, grows by 1.5 after a kept step (to at most 8) and halves after a refused one. Z_t costs no pass
+over the design rows (B_i is linear in L). F still never increases. ``tol`` watches the plain
+round's move ||W(Y_t) - W(X_(t-1))||, the test of a fixed point of the alternation, and the round
+that meets it returns Y_t, not a step past it. (An earlier attempt that watched the move to Z_t took
+72 rounds instead of 54 on the bench's quadratic problem: the steps past a round move W further by
+design.) On bench/bench_learning.py's planted data (1,000 objects x 8 views) it took the quadratic
+design from 54 rounds to 26 and the linear one from 255 to 88; the quadratic answer is as far from a
+much longer fit (400 rounds towards tol = 1e-7) as the plain one (||W - W_long|| / ||W_long|| =
+8.0e-3 against 7.9e-3). It does not always shorten a fit. Where plain alternation creeps along a
+valley of F and stops on the rule because each round moves W little (small planted problems with a
+shared basis), extrapolation keeps descending the valley and can take more rounds to a lower F: 270
+rounds to F 0.817 against 35 to 0.823 on the bench's data for 50 objects (quadratic, K = 4: 400
+views for p K = 1,300 unknowns per output). That is the regime of the "Stopping and convergence"
+section, fewer label values than basis entries, where the penalties alone choose among
+near-interpolants. Hence the default (``extrapolate`` None): on where the L step is over-determined,
+N >= p K weighted views (the bench's 8,000 views against 2,600 and 200 unknowns), off below it. The
+paper-sized knowledge bases, the shipped model and every fit of docs/learning.md's evaluation
+(27-101 views against 1,300 unknowns) are therefore the plain alternation, as before;
+``extrapolate`` True or False overrides the rule.
 
 Nothing is random: the fit is a deterministic function of its inputs (no seed).
 """
