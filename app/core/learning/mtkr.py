@@ -1515,7 +1515,7 @@ def _rounds_primal(
         if hp.extrapolate and it > 0 and not converged:
             # (the first round starts from the SVD start, not from a round's end: no direction yet)
             step = _extrapolate(prob, hp, beta, (L_new, codes_new, Bw_new), (L, codes, Bw))
-            if step is not None and step[3] < F_new:
+            if step[3] < F_new:  # (False for a NaN)
                 L_new, codes_new, Bw_new, F_new = step
                 beta = min(beta * _EXTRAPOLATION_GROW, _EXTRAPOLATION_MAX)
             else:
@@ -1533,8 +1533,8 @@ def _extrapolate(
     beta: float,
     end: tuple[FloatArray, FloatArray, FloatArray],
     start: tuple[FloatArray, FloatArray, FloatArray],
-) -> tuple[FloatArray, FloatArray, FloatArray, float] | None:
-    """(L, codes, Bw, F) at end + beta (end - start), balanced; None if F is not finite there.
+) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    """(L, codes, Bw, F) at end + beta (end - start), balanced.
 
     Bw is linear in L and the balance scales L's columns, so Bw at the new point is the same
     combination of the two Bw, its columns scaled alike: no pass over the design rows.
@@ -1546,8 +1546,7 @@ def _extrapolate(
     L *= scale
     codes /= scale
     Bw = (B1 + beta * (B1 - B0)) * scale
-    value = _penalised(prob, Bw, L, codes, hp.mu, hp.lam)
-    return (L, codes, Bw, value) if math.isfinite(value) else None
+    return L, codes, Bw, _penalised(prob, Bw, L, codes, hp.mu, hp.lam)
 
 
 def _rounds_dual(
