@@ -76,12 +76,14 @@ def _as_contour(contour: ArrayLike, name: str) -> FloatArray:
     arr = arr[keep]
     if len(arr) > 1 and np.all(arr[0] == arr[-1]):
         arr = arr[:-1]  # a repeated closing point would be a zero-length edge
-    distinct = len(np.unique(arr, axis=0))
-    if distinct < 3:
-        raise InvalidInputError(f"{name} needs at least 3 distinct points, got {distinct}")
-    # a contour on one line has no interior, and the TPS's affine part would be undetermined
-    spread = np.linalg.svd(arr - arr.mean(axis=0), compute_uv=False)
+    # a contour on one line has no interior, and the TPS's affine part would be undetermined; fewer
+    # than 3 distinct points are on one line too, and are told apart only for the message (np.unique
+    # costs more than the rest of the check)
+    spread = np.linalg.svd(arr - arr.mean(axis=0), compute_uv=False) if len(arr) >= 3 else (0.0, 0.0)
     if spread[1] <= 1e-9 * spread[0]:
+        distinct = len(np.unique(arr, axis=0))
+        if distinct < 3:
+            raise InvalidInputError(f"{name} needs at least 3 distinct points, got {distinct}")
         raise InvalidInputError(f"{name} has zero area (all points on one line)")
     return arr
 
@@ -102,20 +104,43 @@ def sample_contour(contour: ArrayLike, n_points: int, *, name: str = "contour") 
     (n_points, 2) float64, same unit
         Counter-clockwise (positive shoelace area), starting at the first vertex.
     """
-    arr = _as_contour(contour, name)
-    x, y = arr[:, 0], arr[:, 1]
-    area2 = float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
-    if area2 < 0:
-        arr = np.concatenate([arr[:1], arr[:0:-1]])  # reversed, same first vertex
-    closed = np.vstack([arr, arr[:1]])
-    seg = np.sqrt((np.diff(closed, axis=0) ** 2).sum(axis=1))
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    perimeter = s[-1]
-    targets = perimeter * np.arange(n_points) / n_points
-    samples: FloatArray = np.stack(
-        [np.interp(targets, s, closed[:, 0]), np.interp(targets, s, closed[:, 1])], axis=1
-    )
-    return samples
+    return _resample_closed(_as_contour(contour, name), n_points)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _resample_closed(arr: FloatArray, n_points: int) -> FloatArray:
+    # np.interp's arithmetic on the arc lengths of the closed polygon (reversed, from the same first
+    # vertex, when clockwise); its vertices are distinct in order, so the lengths strictly increase
+    n = arr.shape[0]
+    area2 = 0.0
+    for k in range(n):
+        q = k + 1 if k + 1 < n else 0
+        area2 += arr[k, 0] * arr[q, 1] - arr[q, 0] * arr[k, 1]
+    reverse = area2 < 0.0
+    closed = np.empty((n + 1, 2))
+    closed[0] = arr[0]
+    for k in range(1, n):
+        closed[k] = arr[n - k] if reverse else arr[k]
+    closed[n] = arr[0]
+    s = np.empty(n + 1)
+    s[0] = 0.0
+    for k in range(n):
+        dx, dy = closed[k + 1, 0] - closed[k, 0], closed[k + 1, 1] - closed[k, 1]
+        s[k + 1] = s[k] + math.sqrt(dx * dx + dy * dy)
+    perimeter = s[n]
+    out = np.empty((n_points, 2))
+    seg = 0
+    for k in range(n_points):
+        target = perimeter * k / n_points
+        while seg < n - 1 and s[seg + 1] <= target:
+            seg += 1
+        for c in range(2):
+            if target == s[seg]:
+                out[k, c] = closed[seg, c]
+            else:
+                slope = (closed[seg + 1, c] - closed[seg, c]) / (s[seg + 1] - s[seg])
+                out[k, c] = slope * (target - s[seg]) + closed[seg, c]
+    return out
 
 
 def tangent_angles(points: FloatArray) -> FloatArray:
@@ -132,7 +157,31 @@ def tangent_angles(points: FloatArray) -> FloatArray:
     return angles
 
 
-@numba.njit(cache=True, nogil=True)
+# Fast-path margins. Snapping moves a squared radius by at most half its grid step (5e-13) and an
+# angle by half of 1e-9 bin, plus rounding, and the polynomial arctangent below is off by at most
+# 1.2e-8 rad (2.2e-8 bin): a value farther than these margins from every bin edge falls in the same
+# bin snapped or not, with the library's atan2 or the polynomial. Closer values (a few in a million,
+# and every pair lying exactly on an edge) take the exact, snapped path.
+_R2_MARGIN = 1e-10
+_ANGLE_MARGIN = 1e-6  # in bins
+# atan(z) ~ z P(z^2) on [0, 1], P a degree-8 Chebyshev fit of atan(sqrt s) / sqrt s on [0, 1]; the
+# error bound is checked in tests/core/shape/test_descriptor.py
+_ATAN_COEFFICIENTS = (
+    0.9999999842426361,
+    -0.33333066780690956,
+    0.1999248357849255,
+    -0.14202570511641785,
+    0.1063675409792515,
+    -0.07495445442953425,
+    0.042587607461513854,
+    -0.01600503050144294,
+    0.0028340642985427637,
+)
+ATAN_MAX_ERROR = 1.2e-8
+_A0, _A1, _A2, _A3, _A4, _A5, _A6, _A7, _A8 = _ATAN_COEFFICIENTS
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _angle_bin(t: float, bin_width: float, n_angular: int, snap: float) -> int:
     u = t / bin_width
     u -= n_angular * math.floor(u / n_angular)
@@ -142,7 +191,48 @@ def _angle_bin(t: float, bin_width: float, n_angular: int, snap: float) -> int:
     return min(int(u), n_angular - 1)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _radial_bin(r2: float, edges2: FloatArray, n_radial: int, outer2: float, snap: float) -> int:
+    """Radial bin of a squared distance, snapped; -1 for a pair not counted (coincident or too far)."""
+    r2 = round(r2 * snap) / snap
+    if r2 >= outer2 or r2 == 0.0:
+        return -1
+    kr = 0
+    while kr < n_radial - 1 and r2 >= edges2[kr]:
+        kr += 1
+    return kr
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _fast_atan2(dy: float, dx: float) -> float:
+    # branch-free (selects), so that the loop over a row of pairs is vectorised
+    ax, ay = abs(dx), abs(dy)
+    big, small = max(ax, ay), min(ax, ay)
+    z = small / (big if big > 0.0 else 1.0)
+    z2 = z * z
+    p = _A8
+    p = p * z2 + _A7
+    p = p * z2 + _A6
+    p = p * z2 + _A5
+    p = p * z2 + _A4
+    p = p * z2 + _A3
+    p = p * z2 + _A2
+    p = p * z2 + _A1
+    p = (p * z2 + _A0) * z
+    p = 0.5 * math.pi - p if ay > ax else p
+    p = math.pi - p if dx < 0.0 else p
+    return -p if dy < 0.0 else p
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _row_geometry(xs: FloatArray, ys: FloatArray, i: int, r2: FloatArray, angle: FloatArray) -> None:
+    for j in range(i + 1, xs.shape[0]):
+        dx, dy = xs[j] - xs[i], ys[j] - ys[i]
+        r2[j] = dx * dx + dy * dy
+        angle[j] = _fast_atan2(dy, dx)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _histograms_kernel(
     points: FloatArray,
     tangents: FloatArray,
@@ -161,6 +251,11 @@ def _histograms_kernel(
         e = r_inner * (r_outer / r_inner) ** (k / (n_radial - 1)) if n_radial > 1 else r_outer
         edges2[k] = e * e
     outer2 = r_outer * r_outer
+    # the same thresholds in one row: 0, the inner edges, r_outer^2
+    bounds = np.empty(n_radial + 1)
+    bounds[0] = 0.0
+    bounds[1:n_radial] = edges2[: n_radial - 1]
+    bounds[n_radial] = outer2
     two_pi = 2.0 * math.pi
     # Angles (in bin widths) and squared radii are snapped to a fine grid before binning. A pair
     # lying exactly on a bin edge (the points along the edges of a square seen at 45 degrees) would
@@ -169,27 +264,52 @@ def _histograms_kernel(
     # than any bin, and the full turn n_angular is on it, so the wrap-around snaps alike too.
     snap_angle, snap_r2 = 1e9, 1e12
     bin_width = two_pi / n_angular
+    per_radian = n_angular / two_pi
+    turns = float(n_angular)
+    per_turn = 1.0 / turns
     # bins centred on the reference direction: neighbours along a straight edge (angle 0 or pi)
     # sit mid-bin instead of on a bin edge, where rounding noise would flip them
     half = 0.5 * bin_width
+    xs = np.ascontiguousarray(points[:, 0])
+    ys = np.ascontiguousarray(points[:, 1])
+    r2_row = np.empty(n)
+    angle_row = np.empty(n)
     for i in range(n):
-        xi, yi = points[i, 0], points[i, 1]
         ref_i = tangents[i] if use_tangents else 0.0
+        _row_geometry(xs, ys, i, r2_row, angle_row)
         for j in range(i + 1, n):
-            dx, dy = points[j, 0] - xi, points[j, 1] - yi
-            r2 = round((dx * dx + dy * dy) * snap_r2) / snap_r2
-            if r2 >= outer2 or r2 == 0.0:
+            r2 = r2_row[j]
+            if r2 >= outer2 + _R2_MARGIN:
                 continue
             kr = 0
-            if n_radial > 1:
-                while kr < n_radial - 1 and r2 >= edges2[kr]:
-                    kr += 1
-            angle = math.atan2(dy, dx)
+            for q in range(1, n_radial + 1):
+                kr += r2 >= bounds[q]
+            if r2 - bounds[kr] < _R2_MARGIN or (kr < n_radial and bounds[kr + 1] - r2 < _R2_MARGIN):
+                kr = _radial_bin(r2, edges2, n_radial, outer2, snap_r2)
+                if kr < 0:
+                    continue
             # the pair enters both histograms: seen from j the direction is angle + pi
-            ka = _angle_bin(angle - ref_i + half, bin_width, n_angular, snap_angle)
+            angle = angle_row[j]
+            exact = np.nan
+            u = (angle - ref_i + half) * per_radian
+            u -= turns * math.floor(u * per_turn)
+            ka = math.floor(u)
+            if _ANGLE_MARGIN < u - ka < 1.0 - _ANGLE_MARGIN:
+                ka = int(ka)
+            else:
+                exact = math.atan2(ys[j] - ys[i], xs[j] - xs[i])
+                ka = _angle_bin(exact - ref_i + half, bin_width, n_angular, snap_angle)
             out[i, kr * n_angular + ka] += 1.0
             ref_j = tangents[j] if use_tangents else 0.0
-            ka = _angle_bin(angle + math.pi - ref_j + half, bin_width, n_angular, snap_angle)
+            u = (angle + math.pi - ref_j + half) * per_radian
+            u -= turns * math.floor(u * per_turn)
+            ka = math.floor(u)
+            if _ANGLE_MARGIN < u - ka < 1.0 - _ANGLE_MARGIN:
+                ka = int(ka)
+            else:
+                if exact != exact:
+                    exact = math.atan2(ys[j] - ys[i], xs[j] - xs[i])
+                ka = _angle_bin(exact + math.pi - ref_j + half, bin_width, n_angular, snap_angle)
             out[j, kr * n_angular + ka] += 1.0
     for i in range(n):
         total = 0.0
@@ -224,11 +344,17 @@ def histograms(points: FloatArray, tangents: FloatArray, settings: ShapeContextS
     )
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def mean_pair_distance(points: FloatArray) -> float:
     """Mean distance between two distinct points (the diagonal's zeros are not averaged in)."""
     n = points.shape[0]
-    diff = points[:, None, :] - points[None, :, :]
-    return float(np.sqrt((diff**2).sum(axis=2)).sum() / (n * (n - 1)))
+    total: float = 0.0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx, dy = points[i, 0] - points[j, 0], points[i, 1] - points[j, 1]
+            total += math.sqrt(dx * dx + dy * dy)
+    mean: float = 2.0 * total / (n * (n - 1))
+    return mean
 
 
 def _make(
