@@ -103,7 +103,7 @@ class ShapeMatch:
         }
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _chi2_kernel(ha: FloatArray, hb_t: FloatArray) -> FloatArray:
     # 0.5 sum (a - b)^2 / (a + b) = 0.5 (sum a + sum b) - 2 sum a b / (a + b): only bins filled in
     # both histograms enter the last sum, so only the non-zero bins of a row of ``ha`` are visited,
@@ -149,7 +149,7 @@ def chi2_costs(ha: FloatArray, hb: FloatArray) -> FloatArray:
     )
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _region_dp(
     Cd: FloatArray,
     s: int,
@@ -217,13 +217,73 @@ def _region_dp(
     return float(cost)
 
 
-@numba.njit(cache=True, nogil=True)
-def _cyclic_dp(C: FloatArray, skip: float) -> tuple[int, float]:
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _region_bound(
+    Cd: FloatArray, lo: int, hi: int, L: IntArray, R: IntArray, skip: float, D: FloatArray
+) -> float:
+    """A lower bound on the cost of every shift strictly between ``lo`` and ``hi``.
+
+    Their paths lie in the band L..R (between the paths of ``lo`` and ``hi``). One DP over the band
+    lets a path start at any column s of row 0 and end at any column e of row n, charged
+    (s - lo) skip at its start and credited (e - m - lo) skip at its end: a true path of shift s
+    (e = s + m) is charged exactly its cost, so the minimum is at most the cheapest shift's cost; a
+    path that skips b's points by ending short of s + m pays skip for each, which keeps the bound
+    close. Row 0 starts at (J - lo) skip for every column J past lo, which is both a start at J and
+    a start further left followed by moves along row 0.
+    """
+    n = Cd.shape[0]
+    m = Cd.shape[1] // 2
+    inf = np.inf
+    D[0, L[0]] = inf
+    for J in range(L[0], R[0] + 1):
+        D[0, J + 1] = (J - lo) * skip if lo < J else inf
+    for J in range(R[0] + 1, R[1] + 1):
+        D[0, J + 1] = inf
+    for i in range(1, n + 1):
+        D[i, L[i]] = inf
+        prev = D[i - 1]
+        cur = D[i]
+        crow = Cd[i - 1]
+        left = inf
+        for J in range(L[i], R[i] + 1):
+            best = prev[J] + crow[J - 1] if J >= 1 else inf
+            up = prev[J + 1] + skip
+            if up < best:
+                best = up
+            if left + skip < best:
+                best = left + skip
+            cur[J + 1] = best
+            left = best
+        if i < n:
+            for J in range(R[i] + 1, R[i + 1] + 1):
+                cur[J + 1] = inf
+    bound = inf
+    for J in range(max(L[n], lo + 1 + m), min(R[n], hi - 1 + m) + 1):
+        v = D[n, J + 1] - (J - m - lo) * skip
+        if v < bound:
+            bound = v
+    return bound
+
+
+# A region is dropped when its bound exceeds the best cost by more than this (relative): the bound's
+# sums differ from the paths' own by rounding (1e-13 here), and a region is pruned only when no
+# shift in it can tie or beat the best
+_PRUNE_MARGIN = 1e-9
+# regions this narrow are split without a bound: the bound would cost as much as the shift
+_BOUND_MIN_WIDTH = 3
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _cyclic_dp(C: FloatArray, skip: float, prune: bool = True) -> tuple[int, float]:
     """Best start shift of b for the order-preserving matching, exact over all m shifts.
 
     Maes' divide and conquer (Maes 1990, for the cyclic string edit distance): optimal paths of
     different shifts can be taken not to cross, so the path of a middle shift lies between those of
-    its neighbours, and all m shifts cost O(n m log m) cells instead of n m^2.
+    its neighbours, and all m shifts cost O(n m log m) cells instead of n m^2. With ``prune``, the
+    regions of shifts are opened cheapest bound first (``_region_bound``) and those that cannot hold
+    the best shift are not split: on MPEG-7 pairs 12 shifts of 100 are computed instead of all of
+    them. The tree of splits, and so every shift's band and cost, is Maes' own; ties go to the
+    lowest shift either way.
     """
     n, m = C.shape
     Cd = np.empty((n, 2 * m))
@@ -242,26 +302,48 @@ def _cyclic_dp(C: FloatArray, skip: float) -> tuple[int, float]:
         pmin[m, k] = pmin[0, k] + m
         pmax[m, k] = pmax[0, k] + m
     cost[m] = cost[0]
-    stack = [(0, m)]
-    while len(stack) > 0:
-        lo, hi = stack.pop()
-        if hi - lo < 2:
-            continue
+    best_shift, best = 0, cost[0]
+    # open regions (lo, hi) of shifts not yet computed, with their bounds (-inf: not bounded)
+    los = np.empty(m + 1, dtype=np.int64)
+    his = np.empty(m + 1, dtype=np.int64)
+    bounds = np.empty(m + 1)
+    los[0], his[0], bounds[0] = 0, m, -np.inf
+    count = 1
+    while count > 0:
+        k = 0
+        if prune:
+            for q in range(1, count):
+                if bounds[q] < bounds[k]:
+                    k = q
+        else:
+            k = count - 1
+        lo, hi, bound = los[k], his[k], bounds[k]
+        count -= 1
+        los[k], his[k], bounds[k] = los[count], his[count], bounds[count]
+        if bound > best + _PRUNE_MARGIN * (1.0 + abs(best)):
+            break  # the cheapest bound left: no other region can hold the best shift either
+        for q in range(n + 1):
+            L[q] = pmin[lo, q]
+            R[q] = pmax[hi, q]
         mid = (lo + hi) // 2
-        for k in range(n + 1):
-            L[k] = pmin[lo, k]
-            R[k] = pmax[hi, k]
         cost[mid] = _region_dp(Cd, mid, L, R, skip, D, pmin[mid], pmax[mid])
-        stack.append((lo, mid))
-        stack.append((mid, hi))
-    best = 0
-    for s in range(1, m):
-        if cost[s] < cost[best]:
-            best = s
-    return best, cost[best]
+        if cost[mid] < best or (cost[mid] == best and mid < best_shift):
+            best_shift, best = mid, cost[mid]
+        for a, z in ((lo, mid), (mid, hi)):
+            if z - a < 2:
+                continue
+            child_bound = -np.inf
+            if prune and z - a > _BOUND_MIN_WIDTH:
+                for q in range(n + 1):
+                    L[q] = pmin[a, q]
+                    R[q] = pmax[z, q]
+                child_bound = _region_bound(Cd, a, z, L, R, skip, D)
+            los[count], his[count], bounds[count] = a, z, child_bound
+            count += 1
+    return best_shift, best
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _dp_pairs(C: FloatArray, shift: int, skip: float) -> IntArray:
     n, m = C.shape
     D = np.empty((n + 1, m + 1))
@@ -323,24 +405,58 @@ def _tangent_costs(ta: FloatArray, tb: FloatArray) -> FloatArray:
     return out
 
 
-def _best_rotation(pa: FloatArray, pb: FloatArray) -> float:
-    """Angle of the rotation R minimising sum |R pa - pb|^2 (both centred on the origin)."""
-    s = float(np.sum(pa[:, 0] * pb[:, 1] - pa[:, 1] * pb[:, 0]))
-    c = float(np.sum(pa[:, 0] * pb[:, 0] + pa[:, 1] * pb[:, 1]))
-    return math.atan2(s, c)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _matched_terms(
+    C: FloatArray,
+    pairs: IntArray,
+    pa: FloatArray,
+    pb: FloatArray,
+    ta: FloatArray,
+    tb: FloatArray,
+    rotation_invariant: bool,
+    is_warped: bool,
+) -> tuple[float, float, float]:
+    """Over the matched pairs: the sum of their costs; the angle of the rotation R minimising
+    sum |R pa - pb|^2 (0 unless ``rotation_invariant``; both shapes centred on the origin); and the
+    mean tangent disagreement 0.5 (1 - cos) after that rotation (after the warp if ``is_warped``),
+    1 with no pair."""
+    total, sin_sum, cos_sum = 0.0, 0.0, 0.0
+    for k in range(pairs.shape[0]):
+        i, j = pairs[k, 0], pairs[k, 1]
+        total += C[i, j]
+        sin_sum += pa[i, 0] * pb[j, 1] - pa[i, 1] * pb[j, 0]
+        cos_sum += pa[i, 0] * pb[j, 0] + pa[i, 1] * pb[j, 1]
+    rotation = math.atan2(sin_sum, cos_sum) if rotation_invariant else 0.0
+    if pairs.shape[0] == 0:
+        return total, rotation, 1.0
+    turn = 0.0 if is_warped else rotation
+    disagreement = 0.0
+    for k in range(pairs.shape[0]):
+        disagreement += 0.5 * (1.0 - math.cos(ta[pairs[k, 0]] + turn - tb[pairs[k, 1]]))
+    return total, rotation, disagreement / pairs.shape[0]
 
 
-def _mean_cosine(pa: FloatArray, pb: FloatArray) -> float:
-    """s_v (Eq. 10): mean cosine of the angle between p_k - p_0 and q_k - q_0 over matched pairs."""
-    if len(pa) < 2:
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _mean_cosine(pa: FloatArray, pb: FloatArray, pairs: IntArray, rotation: float) -> float:
+    """s_v (Eq. 10): mean cosine of the angle between p_k - p_0 (a's points turned by ``rotation``)
+    and q_k - q_0 over the matched pairs k >= 1 (0 for a zero-length vector); 0 under two pairs."""
+    m = pairs.shape[0]
+    if m < 2:
         return 0.0
-    u = pa[1:] - pa[0]
-    v = pb[1:] - pb[0]
-    nu = np.sqrt((u**2).sum(axis=1))
-    nv = np.sqrt((v**2).sum(axis=1))
-    ok = (nu > 0) & (nv > 0)
-    cos = np.where(ok, (u * v).sum(axis=1) / np.where(ok, nu * nv, 1.0), 0.0)
-    return float(cos.mean())
+    c, s = math.cos(rotation), math.sin(rotation)
+    i0, j0 = pairs[0, 0], pairs[0, 1]
+    x0, y0 = pa[i0, 0] * c - pa[i0, 1] * s, pa[i0, 0] * s + pa[i0, 1] * c
+    total = 0.0
+    for k in range(1, m):
+        i, j = pairs[k, 0], pairs[k, 1]
+        ux = pa[i, 0] * c - pa[i, 1] * s - x0
+        uy = pa[i, 0] * s + pa[i, 1] * c - y0
+        vx, vy = pb[j, 0] - pb[j0, 0], pb[j, 1] - pb[j0, 1]
+        norms = math.sqrt(ux * ux + uy * uy) * math.sqrt(vx * vx + vy * vy)
+        if norms > 0.0:
+            total += (ux * vx + uy * vy) / norms
+    mean: float = total / (m - 1)
+    return mean
 
 
 @dataclass(frozen=True)
@@ -373,19 +489,15 @@ def _evaluate(
     affine: FloatArray,
 ) -> _State:
     n = a.n_points
-    ia, ib = pairs[:, 0], pairs[:, 1]
+    # the frame in which a's directions compare with b's: the warp's when there is one, else (when
+    # rotation-invariant) the least-squares rotation of the matched points
+    matched, rotation, appearance = _matched_terms(
+        C_sc, pairs, a.points, b.points, tangents, b.tangents, settings.rotation_invariant, is_warped
+    )
     if settings.sc_cost == "nearest":
         sc_cost = float(C_sc.min(axis=1).mean() + C_sc.min(axis=0).mean())
     else:
-        sc_cost = float((C_sc[ia, ib].sum() + settings.outlier_cost * (n - len(pairs))) / n)
-    # the frame in which a's directions compare with b's: the warp's when there is one, else (when
-    # rotation-invariant) the least-squares rotation of the matched points
-    rotation = _best_rotation(a.points[ia], b.points[ib]) if settings.rotation_invariant else 0.0
-    if len(pairs):
-        dtheta = tangents[ia] + (0.0 if is_warped else rotation) - b.tangents[ib]
-        appearance = float(np.mean(0.5 * (1.0 - np.cos(dtheta))))
-    else:
-        appearance = 1.0
+        sc_cost = (matched + settings.outlier_cost * (n - len(pairs))) / n
     distance = (
         settings.sc_weight * sc_cost
         + settings.appearance_weight * appearance
@@ -455,8 +567,7 @@ def _finish(a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettin
     n = a.n_points
     ia, ib = st.pairs[:, 0], st.pairs[:, 1]
     pair_costs = st.C_sc[ia, ib]
-    c, s = math.cos(st.rotation), math.sin(st.rotation)
-    mean_cosine = _mean_cosine(a.points[ia] @ np.array([[c, s], [-s, c]]), b.points[ib])
+    mean_cosine = _mean_cosine(a.points, b.points, st.pairs, st.rotation)
     n_left = int(n - len(st.pairs) + np.count_nonzero(pair_costs > settings.outlier_cost))
     return ShapeMatch(
         distance=float(st.distance),
