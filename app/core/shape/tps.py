@@ -2,8 +2,9 @@
 
 The kernel is Belongie's U(r) = r^2 log r^2 (twice Bookstein's r^2 log r), so the regularisation
 lambda and the bending energy are on Belongie's scale. The (m + 3)-square system is solved by a
-small compiled Gaussian elimination: for m ~ 100 it is as fast as LAPACK, and a multi-threaded
-BLAS on a busy 2-core machine was measured 10x slower than that (threads waiting for cores).
+small compiled Gaussian elimination: for m ~ 90 it takes 84 us against 62 us for single-threaded
+LAPACK dgesv, and a multi-threaded BLAS on a busy 2-core machine was measured 10x slower than that
+(threads waiting for cores), so the service does not depend on how BLAS threads are set.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ IntArray = NDArray[np.int64]
 __all__ = ["ThinPlateSpline", "fit_tps", "tps_kernel"]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _kernel(a: FloatArray, b: FloatArray) -> FloatArray:
     out = np.empty((a.shape[0], b.shape[0]))
     for i in range(a.shape[0]):
@@ -33,12 +34,31 @@ def _kernel(a: FloatArray, b: FloatArray) -> FloatArray:
     return out
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _self_kernel(a: FloatArray) -> FloatArray:
+    # U is symmetric, and (a_i - a_j)^2 == (a_j - a_i)^2 exactly: half the logarithms
+    n = a.shape[0]
+    out = np.empty((n, n))
+    for i in range(n):
+        out[i, i] = 0.0
+        for j in range(i + 1, n):
+            dx = a[i, 0] - a[j, 0]
+            dy = a[i, 1] - a[j, 1]
+            d2 = dx * dx + dy * dy
+            out[i, j] = out[j, i] = d2 * math.log(d2) if d2 > 0.0 else 0.0
+    return out
+
+
 def tps_kernel(a: FloatArray, b: FloatArray) -> FloatArray:
     """U(|a_i - b_j|) = r^2 log r^2 for (n, 2) ``a`` and (m, 2) ``b``: (n, m) float64."""
-    return _kernel(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64))
+    same = b is a
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if same:
+        return _self_kernel(a)
+    return _kernel(a, np.ascontiguousarray(b, dtype=np.float64))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _solve(A: FloatArray, B: FloatArray) -> bool:
     """A x = B in place (B becomes x) by Gaussian elimination with partial pivoting; False if singular."""
     n = A.shape[0]
@@ -48,6 +68,7 @@ def _solve(A: FloatArray, B: FloatArray) -> bool:
         for j in range(n):
             scale = max(scale, abs(A[i, j]))
     tiny = 1e-13 * scale
+    pivot = np.empty(n)
     for k in range(n):
         p = k
         for i in range(k + 1, n):
@@ -61,11 +82,15 @@ def _solve(A: FloatArray, B: FloatArray) -> bool:
             for c in range(r):
                 B[k, c], B[p, c] = B[p, c], B[k, c]
         inv = 1.0 / A[k, k]
+        # the pivot row copied aside: row updates then provably do not alias it, and vectorise
+        width = n - k - 1
+        pivot[:width] = A[k, k + 1 :]
         for i in range(k + 1, n):
             f = A[i, k] * inv
             if f != 0.0:
-                for j in range(k + 1, n):
-                    A[i, j] -= f * A[k, j]
+                row = A[i, k + 1 :]
+                for j in range(width):
+                    row[j] -= f * pivot[j]
                 for c in range(r):
                     B[i, c] -= f * B[k, c]
     for k in range(n - 1, -1, -1):
@@ -77,7 +102,7 @@ def _solve(A: FloatArray, B: FloatArray) -> bool:
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _system(
     source: FloatArray, target: FloatArray, K: FloatArray, lam: float
 ) -> tuple[FloatArray, FloatArray]:
@@ -100,7 +125,7 @@ def _system(
     return L, rhs
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _bending(weights: FloatArray, K: FloatArray) -> float:
     # Belongie's E = mean over x and y of w^T K w
     m = weights.shape[0]
@@ -114,7 +139,7 @@ def _bending(weights: FloatArray, K: FloatArray) -> float:
     return 0.5 * e
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _fit_warp(
     points: FloatArray, K_all: FloatArray, idx: IntArray, target: FloatArray, lam: float
 ) -> tuple[bool, FloatArray, float, FloatArray]:
@@ -178,8 +203,21 @@ class ThinPlateSpline:
 
 def affine_cost(affine: FloatArray) -> float:
     """log(s_1 / s_2) of the 2x2 linear part affine[1:], +inf if singular."""
-    s = np.linalg.svd(affine[1:], compute_uv=False)
-    return float(np.log(s[0] / s[1])) if s[1] > 0 else math.inf
+    entries = affine[1:].ravel().tolist()
+    # closed form (an SVD call costs 100 times more): s_1^2 + s_2^2 = |A|_F^2 and s_1 s_2 = |det A|;
+    # s_1 has no cancellation, s_2 = |det| / s_1, and the ratio does not see the scale, which is
+    # divided out first so that the products neither overflow nor underflow
+    largest = max(abs(e) for e in entries)
+    if not 0.0 < largest < math.inf:
+        return math.inf
+    a, b, c, d = (e / largest for e in entries)
+    frobenius2 = a * a + b * b + c * c + d * d
+    det = abs(a * d - b * c)
+    if det == 0.0:
+        return math.inf
+    gap2 = max((frobenius2 - 2.0 * det) * (frobenius2 + 2.0 * det), 0.0)
+    s1_squared = 0.5 * (frobenius2 + math.sqrt(gap2))
+    return math.log(s1_squared / det)
 
 
 def fit_tps(source: FloatArray, target: FloatArray, regularisation: float) -> ThinPlateSpline:
