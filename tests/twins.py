@@ -17,7 +17,15 @@ from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["SlowBasin", "numpy_squeeze", "slow_floods", "slow_grasp_function"]
+__all__ = [
+    "SlowBasin",
+    "brute_force_cyclic_dp",
+    "numpy_histograms",
+    "numpy_resample",
+    "numpy_squeeze",
+    "slow_floods",
+    "slow_grasp_function",
+]
 
 # GEOS approximates each quarter circle of the pin dilation by this many segments: the chord error is
 # rho (1 - cos(pi / (4 * QUAD_SEGS))), about 5e-6 rho.
@@ -249,3 +257,75 @@ def numpy_squeeze(
             failed, h = 0, h / 2
     around = grasp_function(polygon, X + _DIRECTIONS * h0, pin_radius)
     return np.array(path), not bool(np.isfinite(around).all())
+
+
+def numpy_histograms(
+    points: FloatArray,
+    tangents: FloatArray,
+    rotation_invariant: bool,
+    n_radial: int,
+    n_angular: int,
+    r_inner: float,
+    r_outer: float,
+) -> FloatArray:
+    """Shape-context histograms by the rule of ``app.core.shape.descriptor`` stated once, for every
+    ordered pair at a time: squared radius and angle (library atan2, in bin widths) snapped to their
+    grids, then binned. No fast path, no polynomial arctangent, no margins."""
+    n = len(points)
+    d = points[None, :, :] - points[:, None, :]  # d[i, j] = p_j - p_i
+    r2 = np.round((d[..., 0] ** 2 + d[..., 1] ** 2) * 1e12) / 1e12
+    edges2 = (r_inner * (r_outer / r_inner) ** (np.arange(n_radial) / max(n_radial - 1, 1))) ** 2
+    if n_radial == 1:
+        edges2 = np.array([r_outer**2])
+    radial = np.searchsorted(edges2[: n_radial - 1], r2, side="right")
+    counted = (r2 < r_outer**2) & (r2 != 0.0)
+    # the pair (i < j) is seen from i at atan2(p_j - p_i) and from j at that angle + pi
+    upper = np.triu(np.ones((n, n), dtype=bool), 1)
+    pair_angle = np.arctan2(d[..., 1], d[..., 0])
+    angle = np.where(upper, pair_angle, pair_angle.T)
+    from_j = ~upper
+    width = 2.0 * math.pi / n_angular
+    refs = tangents if rotation_invariant else np.zeros(n)
+    t = np.where(from_j, angle + math.pi, angle) - refs[:, None] + 0.5 * width
+    u = t / width
+    u -= n_angular * np.floor(u / n_angular)
+    u = np.round(u * 1e9) / 1e9
+    u = np.where(u >= n_angular, u - n_angular, u)
+    ka = np.minimum(u.astype(np.int64), n_angular - 1)
+    out = np.zeros((n, n_radial * n_angular))
+    rows, cols = np.nonzero(counted & (upper | upper.T))
+    np.add.at(out, (rows, radial[rows, cols] * n_angular + ka[rows, cols]), 1.0)
+    totals = out.sum(axis=1, keepdims=True)
+    normalised: FloatArray = np.divide(out, totals, out=np.zeros_like(out), where=totals > 0)
+    return normalised
+
+
+def numpy_resample(contour: FloatArray, n_points: int) -> FloatArray:
+    """``sample_contour``'s resampling with np.interp, as it was written before it was compiled: a
+    closed polygon of distinct consecutive vertices, made counter-clockwise from the same start."""
+    arr = np.asarray(contour, dtype=np.float64)
+    x, y = arr[:, 0], arr[:, 1]
+    if np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) < 0:
+        arr = np.concatenate([arr[:1], arr[:0:-1]])
+    closed = np.vstack([arr, arr[:1]])
+    seg = np.sqrt((np.diff(closed, axis=0) ** 2).sum(axis=1))
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    targets = s[-1] * np.arange(n_points) / n_points
+    return np.stack([np.interp(targets, s, closed[:, 0]), np.interp(targets, s, closed[:, 1])], axis=1)
+
+
+def brute_force_cyclic_dp(C: FloatArray, skip: float) -> FloatArray:
+    """The order-preserving matching's cost for every start shift of b, each by the plain DP over
+    the whole grid (no divide and conquer, no bounds): (m,) float64."""
+    n, m = C.shape
+    costs = np.empty(m)
+    for shift in range(m):
+        Cs = np.roll(C, -shift, axis=1)  # column j is b's point (j + shift) mod m
+        D = np.empty((n + 1, m + 1))
+        D[0] = np.arange(m + 1) * skip
+        D[:, 0] = np.arange(n + 1) * skip
+        for i in range(1, n + 1):
+            for j in range(1, m + 1):
+                D[i, j] = min(D[i - 1, j - 1] + Cs[i - 1, j - 1], D[i - 1, j] + skip, D[i, j - 1] + skip)
+        costs[shift] = D[n, m]
+    return costs
