@@ -6,8 +6,13 @@
    in opencv-contrib, which cannot share an environment with the project's opencv-python-headless, so
    ``bench/reference_env.py`` runs ``bench/opencv_shape_context.py`` in a throwaway virtualenv (made
    under ~/.cache/cagenet/ on first use, with pip) and reads its JSON. The bar: ours >= 10x faster.
-2. One query against 1,400 stored views: to be added.
-3. Full 980-shape bull's-eye run, wall time: to be added.
+   Ours runs twice: with the service's settings (``ShapeContextSettings()``: tangent-relative
+   histograms, mirror matching, the order-preserving DP over every cyclic shift, one TPS
+   re-estimation), which the bar is about, and with OpenCV's own flags (fixed frame, no mirror,
+   Hungarian assignment with 25 % dummies at cost 0.2, three TPS iterations, nearest-cost D_sc), the
+   like-for-like pipeline.
+2. One query against 1,400 stored views and 3. the full 980-shape bull's-eye run are timed with the
+   CLI (``cagenet bullseye``; see its ``--json`` ``seconds``), not here.
 
 Shapes: 100-point contours (evenly spaced by arc length along the largest external contour) of MPEG-7
 silhouettes from ../shared/data/mpeg7/png (same-class and cross-class pairs), and synthetic outlines,
@@ -197,7 +202,7 @@ def load_shapes(mpeg7: Path | None, n: int, frame: str) -> list[ShapePair]:
 
 
 # ---------------------------------------------------------------------------------------------------
-# ours: app.core.shape (being written; this side is wired against its expected API)
+# ours: app.core.shape
 
 
 class OursUnavailableError(RuntimeError):
@@ -218,16 +223,29 @@ def ours_api() -> tuple[Any, Any, Any]:
 
 
 def ours_settings() -> Any:
-    """Our settings for the comparison: meant to be the issue's n 100, 12 x 5 bins, radii 0.125 .. 2,
-    3 TPS iterations, rotation invariance off (the OpenCV side's flags). Defaults until wired."""
+    """The service's settings: the ones the bar is about."""
     settings_cls, _, _ = ours_api()
     return settings_cls()
 
 
-def ours_pairwise(pairs: Sequence[Pair], repeats: int) -> list[float]:
+def opencv_like_settings() -> Any:
+    """OpenCV's extractor's flags in our terms (opencv_shape_context.py sets them on its side)."""
+    settings_cls, _, _ = ours_api()
+    return settings_cls(
+        rotation_invariant=False,
+        mirror=False,
+        matching="hungarian",
+        outlier_cost=0.2,
+        dummy_fraction=0.25,
+        tps_iterations=3,
+        sc_cost="nearest",
+    )
+
+
+def ours_pairwise(pairs: Sequence[Pair], repeats: int, settings: Any = None) -> list[float]:
     """Median ms per pair of ``match(describe(a, s), describe(b, s), s)``, after one warm-up call."""
     _, describe, match = ours_api()
-    settings = ours_settings()
+    settings = ours_settings() if settings is None else settings
     medians = []
     for a, b in pairs:
         match(describe(a, settings), describe(b, settings), settings)  # warm-up: JIT, caches
@@ -303,6 +321,7 @@ def print_pairwise(
     opencv: list[OpenCVRow] | None,
     ours_ms: list[float] | None,
     ours_d: list[float] | None,
+    like_ms: list[float] | None,
 ) -> None:
     print(f"## Pairwise distance, {N_POINTS} points, with TPS: median wall time per pair (ms)\n")
     columns = [
@@ -313,6 +332,8 @@ def print_pairwise(
         "OpenCV min .. max",
         "ours ms",
         "OpenCV / ours",
+        "ours, OpenCV's flags, ms",
+        "OpenCV / that",
         "OpenCV distance",
         "our distance",
     ]
@@ -320,7 +341,9 @@ def print_pairwise(
     for i, p in enumerate(shapes):
         cv_row = opencv[i] if opencv is not None else None
         ours = ours_ms[i] if ours_ms is not None else None
+        like = like_ms[i] if like_ms is not None else None
         ratio = cv_row.median_ms / ours if cv_row is not None and ours is not None else None
+        like_ratio = cv_row.median_ms / like if cv_row is not None and like is not None else None
         table.append(
             [
                 p.label,
@@ -330,11 +353,18 @@ def print_pairwise(
                 f"{cv_row.min_ms:.2f} .. {cv_row.max_ms:.2f}" if cv_row is not None else "n/a",
                 f"{ours:.3f}" if ours is not None else "n/a",
                 f"{ratio:.1f}x" if ratio is not None else "n/a",
+                f"{like:.3f}" if like is not None else "n/a",
+                f"{like_ratio:.1f}x" if like_ratio is not None else "n/a",
                 fmt_distance(cv_row.distance if cv_row is not None else None, opencv=True),
                 fmt_distance(ours_d[i] if ours_d is not None else None),
             ]
         )
     tables.print_table(columns, table)
+
+
+def faster_of(first: list[OpenCVRow], second: list[OpenCVRow]) -> list[OpenCVRow]:
+    """Per pair, the OpenCV run with the lower median: the ratio against ours errs on OpenCV's side."""
+    return [a if a.median_ms <= b.median_ms else b for a, b in zip(first, second, strict=True)]
 
 
 def print_summary(opencv: list[OpenCVRow] | None, ours_ms: list[float] | None) -> None:
@@ -399,41 +429,60 @@ def main(argv: list[str] | None = None) -> int:
     )
 
     # 1. pairwise distance against OpenCV ------------------------------------------------------------
-    opencv: list[OpenCVRow] | None = None
-    if not args.no_opencv:
-        settings = OpenCVSettings(threads=args.opencv_threads)
+    # OpenCV runs before and after ours, so that a slow spell of the machine on either side shows; each
+    # pair is compared with the faster of its two OpenCV medians
+    runs: list[list[OpenCVRow]] = []
+
+    def reference_run(when: str) -> None:
         try:
             result = run_opencv_reference(
-                pairs, settings, repeats, labels=[p.label for p in shapes], timeout=args.opencv_timeout
+                pairs,
+                OpenCVSettings(threads=args.opencv_threads),
+                repeats,
+                labels=[p.label for p in shapes],
+                timeout=args.opencv_timeout,
             )
         except ReferenceEnvError as exc:
-            print(f"_OpenCV reference unavailable: {exc}_\n")
-        else:
+            print(f"_OpenCV reference unavailable ({when}): {exc}_\n")
+            return
+        rows = opencv_rows(result)
+        if not runs:
             print(opencv_line(result) + "\n")
-            opencv = opencv_rows(result)
+        print(
+            f"OpenCV {when} ours: median over pairs {statistics.median(r.median_ms for r in rows):.2f} ms\n"
+        )
+        runs.append(rows)
+
+    if not args.no_opencv:
+        reference_run("before")
 
     ours_ms: list[float] | None = None
     ours_d: list[float] | None = None
+    like_ms: list[float] | None = None
     try:
         ours_d = ours_distances(pairs)
         ours_ms = ours_pairwise(pairs, repeats)
+        like_ms = ours_pairwise(pairs, repeats, opencv_like_settings())
         print(f"ours: app.core.shape with {ours_settings()!r}\n")
+        print(f"ours, OpenCV's flags: {opencv_like_settings()!r}\n")
     except OursUnavailableError as exc:
         print(f"_ours: {exc}_\n")
 
-    print_pairwise(shapes, opencv, ours_ms, ours_d)
+    if not args.no_opencv:
+        reference_run("after")
+    opencv = faster_of(runs[0], runs[1]) if len(runs) == 2 else (runs[0] if runs else None)
+
+    print_pairwise(shapes, opencv, ours_ms, ours_d, like_ms)
     print_summary(opencv, ours_ms)
+    if opencv and like_ms:
+        like_ratio = statistics.median(r.median_ms for r in opencv) / statistics.median(like_ms)
+        print(f"With OpenCV's own flags ours takes {statistics.median(like_ms):.3f} ms: {like_ratio:.1f}x.\n")
     print(
         "OpenCV / ours: how many times faster ours is. Distances are on different scales and only "
         "reported: OpenCV's is max(mean row minimum, mean column minimum) of its last chi-square cost "
         "matrix plus 0.3 x its accumulated TPS bending term, and asymmetric (d(a, b) != d(b, a)).\n"
     )
 
-    # 2. one query against 1,400 stored views (issue 4: <= 1 s median; shortlist accuracy loss) -------
-    #    to be added here: build the stored descriptors once, time query(), compare with exhaustive.
-
-    # 3. full 980-shape bull's-eye run (issue 4: report wall time) ----------------------------------
-    #    to be added here.
     return 0
 
 
