@@ -71,21 +71,65 @@ def _as_contour(contour: ArrayLike, name: str) -> FloatArray:
         raise InvalidInputError(f"{name} has {arr.shape[0]} points, more than the limit {MAX_CONTOUR_POINTS}")
     if not np.isfinite(arr).all():
         raise InvalidInputError(f"{name} has non-finite coordinates (NaN or inf)")
-    keep = np.ones(len(arr), dtype=bool)
-    keep[1:] = np.any(arr[1:] != arr[:-1], axis=1)
-    arr = arr[keep]
-    if len(arr) > 1 and np.all(arr[0] == arr[-1]):
-        arr = arr[:-1]  # a repeated closing point would be a zero-length edge
+    arr = _without_repeats(arr)
     # a contour on one line has no interior, and the TPS's affine part would be undetermined; fewer
     # than 3 distinct points are on one line too, and are told apart only for the message (np.unique
     # costs more than the rest of the check)
-    spread = np.linalg.svd(arr - arr.mean(axis=0), compute_uv=False) if len(arr) >= 3 else (0.0, 0.0)
-    if spread[1] <= 1e-9 * spread[0]:
+    largest, smallest = _singular_values(arr) if len(arr) >= 3 else (0.0, 0.0)
+    if smallest <= 1e-9 * largest:
         distinct = len(np.unique(arr, axis=0))
         if distinct < 3:
             raise InvalidInputError(f"{name} needs at least 3 distinct points, got {distinct}")
         raise InvalidInputError(f"{name} has zero area (all points on one line)")
     return arr
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _without_repeats(arr: FloatArray) -> FloatArray:
+    """The vertices without consecutive repeats, and without a repeated closing vertex (it would be a
+    zero-length edge)."""
+    out = np.empty_like(arr)
+    k = 0
+    for i in range(arr.shape[0]):
+        if i == 0 or arr[i, 0] != arr[i - 1, 0] or arr[i, 1] != arr[i - 1, 1]:
+            out[k] = arr[i]
+            k += 1
+    if k > 1 and out[0, 0] == out[k - 1, 0] and out[0, 1] == out[k - 1, 1]:
+        k -= 1
+    return out[:k].copy()
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _singular_values(arr: FloatArray) -> tuple[float, float]:
+    """Singular values (largest first) of the centred (N, 2) points by one Jacobi rotation of the two
+    columns. The small one is measured on the rotated data, not derived from the 2 x 2 scatter
+    matrix, so it resolves a ratio to the largest down to rounding (1e-16), as LAPACK's SVD does."""
+    n = arr.shape[0]
+    mx, my = 0.0, 0.0
+    for i in range(n):
+        mx += arr[i, 0]
+        my += arr[i, 1]
+    mx /= n
+    my /= n
+    a, b, c = 0.0, 0.0, 0.0
+    for i in range(n):
+        x, y = arr[i, 0] - mx, arr[i, 1] - my
+        a += x * x
+        b += y * y
+        c += x * y
+    cs, sn = 1.0, 0.0
+    if c != 0.0:
+        zeta = (b - a) / (2.0 * c)
+        t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+        cs = 1.0 / math.sqrt(1.0 + t * t)
+        sn = cs * t
+    p, q = 0.0, 0.0
+    for i in range(n):
+        x, y = arr[i, 0] - mx, arr[i, 1] - my
+        u, v = cs * x - sn * y, sn * x + cs * y
+        p += u * u
+        q += v * v
+    return math.sqrt(max(p, q)), math.sqrt(min(p, q))
 
 
 def sample_contour(contour: ArrayLike, n_points: int, *, name: str = "contour") -> FloatArray:
@@ -149,12 +193,18 @@ def tangent_angles(points: FloatArray) -> FloatArray:
     The central difference p[i+1] - p[i-1] is exact for points on a straight edge and symmetric, so
     reversing the contour turns every tangent by exactly pi.
     """
-    d = np.empty_like(points)
-    d[1:-1] = points[2:] - points[:-2]
-    d[0] = points[1] - points[-1]
-    d[-1] = points[0] - points[-2]
-    angles: FloatArray = np.arctan2(d[:, 1], d[:, 0])
-    return angles
+    return _tangents(np.ascontiguousarray(points, dtype=np.float64))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _tangents(points: FloatArray) -> FloatArray:
+    n = points.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        after = points[i + 1] if i + 1 < n else points[0]
+        before = points[i - 1]  # i = 0: the last point
+        out[i] = math.atan2(after[1] - before[1], after[0] - before[0])
+    return out
 
 
 # Fast-path margins. Snapping moves a squared radius by at most half its grid step (5e-13) and an
@@ -165,7 +215,7 @@ def tangent_angles(points: FloatArray) -> FloatArray:
 _R2_MARGIN = 1e-10
 _ANGLE_MARGIN = 1e-6  # in bins
 # atan(z) ~ z P(z^2) on [0, 1], P a degree-8 Chebyshev fit of atan(sqrt s) / sqrt s on [0, 1]; the
-# error bound is checked in tests/core/shape/test_descriptor.py
+# error bound is checked in tests/core/shape/test_kernels.py
 _ATAN_COEFFICIENTS = (
     0.9999999842426361,
     -0.33333066780690956,
@@ -357,10 +407,24 @@ def mean_pair_distance(points: FloatArray) -> float:
     return mean
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _normalised(samples: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+    """(points centred on their mean and scaled to unit mean pair distance, the mean, the scale)."""
+    n = samples.shape[0]
+    centre = np.zeros(2)
+    for i in range(n):
+        centre[0] += samples[i, 0]
+        centre[1] += samples[i, 1]
+    centre /= n
+    centred = samples - centre
+    scale = mean_pair_distance(centred)
+    return centred / scale, centre, scale
+
+
 def _make(
     points: FloatArray, settings: ShapeContextSettings, scale: float, centre: FloatArray
 ) -> ShapeDescriptor:
-    tangents = tangent_angles(points)
+    tangents = _tangents(points)
     hist = histograms(points, tangents, settings)
     arrays = (points, tangents, hist, np.sqrt(hist), centre)
     for arr in arrays:
@@ -390,11 +454,8 @@ def describe(contour: ArrayLike, settings: ShapeContextSettings | None = None) -
         on one line (zero area).
     """
     settings = ShapeContextSettings() if settings is None else settings
-    samples = sample_contour(contour, settings.n_points)
-    centre = samples.mean(axis=0)
-    centred = samples - centre
-    scale = mean_pair_distance(centred)
-    return _make(centred / scale, settings, scale, centre)
+    points, centre, scale = _normalised(sample_contour(contour, settings.n_points))
+    return _make(points, settings, scale, centre)
 
 
 def mirrored(descriptor: ShapeDescriptor, settings: ShapeContextSettings) -> ShapeDescriptor:
