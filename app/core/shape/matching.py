@@ -351,8 +351,11 @@ def _dp_pairs(C: FloatArray, shift: int, skip: float) -> IntArray:
         D[0, j] = j * skip
     for i in range(1, n + 1):
         D[i, 0] = i * skip
+        jj = shift - 1  # b's point of column j, (j - 1 + shift) mod m, without a division per cell
         for j in range(1, m + 1):
-            jj = (j - 1 + shift) % m
+            jj += 1
+            if jj == m:
+                jj = 0
             best = D[i - 1, j - 1] + C[i - 1, jj]
             up = D[i - 1, j] + skip
             if up < best:
@@ -364,18 +367,20 @@ def _dp_pairs(C: FloatArray, shift: int, skip: float) -> IntArray:
     out = np.empty((min(n, m), 2), dtype=np.int64)
     cnt = 0
     i, j = n, m
+    jj = (j - 1 + shift) % m
     while i > 0 and j > 0:
-        jj = (j - 1 + shift) % m
         if D[i, j] == D[i - 1, j - 1] + C[i - 1, jj]:
             out[cnt, 0] = i - 1
             out[cnt, 1] = jj
             cnt += 1
             i -= 1
             j -= 1
+            jj = jj - 1 if jj > 0 else m - 1
         elif D[i, j] == D[i - 1, j] + skip:
             i -= 1
         else:
             j -= 1
+            jj = jj - 1 if jj > 0 else m - 1
     return out[:cnt][::-1].copy()
 
 
