@@ -204,20 +204,20 @@ class ThinPlateSpline:
 def affine_cost(affine: FloatArray) -> float:
     """log(s_1 / s_2) of the 2x2 linear part affine[1:], +inf if singular."""
     entries = affine[1:].ravel().tolist()
-    # closed form (an SVD call costs 100 times more): s_1^2 + s_2^2 = |A|_F^2 and s_1 s_2 = |det A|;
-    # s_1 has no cancellation, s_2 = |det| / s_1, and the ratio does not see the scale, which is
-    # divided out first so that the products neither overflow nor underflow
+    # Closed form (an SVD call costs 100 times more), written without cancellation: with
+    # F = |A|_F^2 and D = |det A|, F -+ 2 D are the sums of squares g <= h below, s_1^2 - D =
+    # (g + sqrt(g h)) / 2, and s_1 / s_2 = s_1^2 / D. The scale is divided out first so that the
+    # products neither overflow nor underflow.
     largest = max(abs(e) for e in entries)
     if not 0.0 < largest < math.inf:
         return math.inf
     a, b, c, d = (e / largest for e in entries)
-    frobenius2 = a * a + b * b + c * c + d * d
-    det = abs(a * d - b * c)
+    det = a * d - b * c
     if det == 0.0:
         return math.inf
-    gap2 = max((frobenius2 - 2.0 * det) * (frobenius2 + 2.0 * det), 0.0)
-    s1_squared = 0.5 * (frobenius2 + math.sqrt(gap2))
-    return math.log(s1_squared / det)
+    same_turn, other_turn = (a - d) ** 2 + (b + c) ** 2, (a + d) ** 2 + (b - c) ** 2
+    g, h = (same_turn, other_turn) if det > 0.0 else (other_turn, same_turn)
+    return math.log1p((g + math.sqrt(g * h)) / (2.0 * abs(det)))
 
 
 def fit_tps(source: FloatArray, target: FloatArray, regularisation: float) -> ThinPlateSpline:
