@@ -19,6 +19,8 @@ from app.core.shape.descriptor import (
     ATAN_MAX_ERROR,
     _fast_atan2,
     _histograms_kernel,
+    _singular_values,
+    _without_repeats,
     mean_pair_distance,
     sample_contour,
     tangent_angles,
@@ -166,7 +168,9 @@ def test_affine_cost_is_the_log_ratio_of_singular_values(entries: list[float]) -
     s = np.linalg.svd(affine[1:], compute_uv=False)
     if s[1] <= 1e-9 * s[0]:
         return  # near-singular: both are huge or inf, with no digits in common to compare
-    assert affine_cost(affine) == pytest.approx(math.log(s[0] / s[1]), rel=1e-9, abs=1e-9)
+    # det's rounding is relative to s_1^2: it shows as cond x 1e-16 in the logarithm
+    tolerance = 1e-9 if s[1] > 1e-6 * s[0] else 1e-6
+    assert affine_cost(affine) == pytest.approx(math.log(s[0] / s[1]), rel=tolerance, abs=1e-12)
 
 
 def test_affine_cost_of_singular_and_similarity_maps() -> None:
@@ -209,11 +213,46 @@ def test_matched_terms_are_the_numpy_sums(a: np.ndarray, b: np.ndarray, is_warpe
         assert appearance == pytest.approx(expected, abs=1e-12)
     else:
         assert appearance == 1.0
-    # s_v: cosines between p_k - p_0 (turned) and q_k - q_0
-    c, s = math.cos(rotation), math.sin(rotation)
-    u = (pa @ np.array([[c, s], [-s, c]]))[1:] - (pa @ np.array([[c, s], [-s, c]]))[0]
-    v = pb[1:] - pb[0]
-    norms = np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1)
-    cosines = np.where(norms > 0, (u * v).sum(axis=1) / np.where(norms > 0, norms, 1.0), 0.0)
-    expected_cosine = float(cosines.mean()) if k >= 2 else 0.0
+    # s_v: cosines between p_k - p_0 (turned) and q_k - q_0; 0 under two pairs
+    expected_cosine = 0.0
+    if k >= 2:
+        c, s = math.cos(rotation), math.sin(rotation)
+        turned = pa @ np.array([[c, s], [-s, c]])
+        u, v = turned[1:] - turned[0], pb[1:] - pb[0]
+        norms = np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1)
+        cosines = np.where(norms > 0, (u * v).sum(axis=1) / np.where(norms > 0, norms, 1.0), 0.0)
+        expected_cosine = float(cosines.mean())
     assert _mean_cosine(da.points, db.points, pairs, rotation) == pytest.approx(expected_cosine, abs=1e-12)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    n=st.integers(3, 60),
+    thinness=st.sampled_from([1.0, 1e-3, 1e-6, 1e-9, 1e-12, 0.0]),
+    theta=st.floats(-math.pi, math.pi),
+    seed=st.integers(0, 2**32 - 1),
+    offset=st.floats(-1e4, 1e4),
+)
+def test_singular_values_resolve_thin_outlines_as_lapack_does(
+    n: int, thinness: float, theta: float, seed: int, offset: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    points = rotate(np.column_stack([rng.normal(size=n) * 50.0, rng.normal(size=n) * 50.0 * thinness]), theta)
+    points += offset
+    largest, smallest = _singular_values(points)
+    expected = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    assert largest == pytest.approx(expected[0], rel=1e-9)
+    # the small one to rounding of the large one: what the 1e-9 line check needs
+    assert abs(smallest - expected[1]) <= 1e-12 * expected[0] + 1e-9 * expected[1]
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 3), st.integers(0, 3)), min_size=1, max_size=30))
+def test_repeats_are_dropped_as_consecutive_and_closing_duplicates(vertices: list[tuple[int, int]]) -> None:
+    arr = np.asarray(vertices, dtype=np.float64)
+    keep = np.ones(len(arr), dtype=bool)
+    keep[1:] = np.any(arr[1:] != arr[:-1], axis=1)
+    expected = arr[keep]
+    if len(expected) > 1 and np.all(expected[0] == expected[-1]):
+        expected = expected[:-1]
+    np.testing.assert_array_equal(_without_repeats(arr), expected)
