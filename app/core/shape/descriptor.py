@@ -18,6 +18,7 @@ from app.core.shape.settings import ShapeContextSettings
 from app.errors import InvalidInputError
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 __all__ = ["ShapeDescriptor", "describe", "histograms", "sample_contour", "tangent_angles"]
 
@@ -45,6 +46,12 @@ class ShapeDescriptor:
         Mean of the samples in the contour's own units (the translation removed).
     key : tuple
         ``settings.descriptor_key()`` of the settings used: only descriptors with equal keys compare.
+    counted : (n,) float64
+        Points counted in each histogram (its normaliser): with ``edge_pairs``, what ``mirrored``
+        needs to derive the reflection's histograms from these instead of binning again.
+    edge_pairs : (k, 2) int64
+        The pairs (i < j) binned by the exact path, within a margin of a bin edge (usually none or
+        a few; a square has many).
     """
 
     points: FloatArray = field(repr=False)
@@ -54,6 +61,8 @@ class ShapeDescriptor:
     mean_distance: float
     centre: FloatArray = field(repr=False)
     key: tuple[object, ...]
+    counted: FloatArray = field(repr=False, compare=False)
+    edge_pairs: IntArray = field(repr=False, compare=False)
 
     @property
     def n_points(self) -> int:
@@ -283,6 +292,147 @@ def _row_geometry(xs: FloatArray, ys: FloatArray, i: int, r2: FloatArray, angle:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def _bin_edges(n_radial: int, r_inner: float, r_outer: float) -> tuple[FloatArray, FloatArray]:
+    # radial edges logspace(r_inner, r_outer, n_radial), compared squared (no sqrt, no log): bin 0
+    # is [0, r_inner), bin k is [edge_{k-1}, edge_k), beyond r_outer nothing is counted; ``bounds``
+    # holds the same thresholds in one row: 0, the inner edges, r_outer^2
+    edges2 = np.empty(n_radial)
+    for k in range(n_radial):
+        e = r_inner * (r_outer / r_inner) ** (k / (n_radial - 1)) if n_radial > 1 else r_outer
+        edges2[k] = e * e
+    bounds = np.empty(n_radial + 1)
+    bounds[0] = 0.0
+    bounds[1:n_radial] = edges2[: n_radial - 1]
+    bounds[n_radial] = r_outer * r_outer
+    return edges2, bounds
+
+
+# Angles (in bin widths) and squared radii are snapped to a fine grid before binning. A pair lying
+# exactly on a bin edge (the points along the edges of a square seen at 45 degrees) would otherwise
+# be binned by its rounding noise, which translating or scaling the shape changes; snapped, values
+# equal up to rounding bin alike. The grid (1e-9 bin, 1e-12 in r^2) is far finer than any bin, and
+# the full turn n_angular is on it, so the wrap-around snaps alike too.
+_SNAP_ANGLE = 1e9
+_SNAP_R2 = 1e12
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _exact_pair(
+    xs: FloatArray,
+    ys: FloatArray,
+    refs: FloatArray,
+    i: int,
+    j: int,
+    r2: float,
+    edges2: FloatArray,
+    n_radial: int,
+    n_angular: int,
+    outer2: float,
+) -> tuple[int, int, int]:
+    """(radial bin, angular bin seen from i, from j) of the pair i < j by the snapped rule with the
+    library's atan2; radial bin -1 when the pair is not counted."""
+    kr = _radial_bin(r2, edges2, n_radial, outer2, _SNAP_R2)
+    if kr < 0:
+        return -1, 0, 0
+    bin_width = 2.0 * math.pi / n_angular
+    # bins centred on the reference direction: neighbours along a straight edge (angle 0 or pi)
+    # sit mid-bin instead of on a bin edge, where rounding noise would flip them
+    half = 0.5 * bin_width
+    angle = math.atan2(ys[j] - ys[i], xs[j] - xs[i])
+    # seen from j the direction is angle + pi
+    ka_i = _angle_bin(angle - refs[i] + half, bin_width, n_angular, _SNAP_ANGLE)
+    ka_j = _angle_bin(angle + math.pi - refs[j] + half, bin_width, n_angular, _SNAP_ANGLE)
+    return kr, ka_i, ka_j
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _histogram_counts(
+    points: FloatArray,
+    tangents: FloatArray,
+    use_tangents: bool,
+    n_radial: int,
+    n_angular: int,
+    r_inner: float,
+    r_outer: float,
+) -> tuple[FloatArray, IntArray]:
+    """Unnormalised histograms (counts as floats), and the pairs binned by the exact path."""
+    n = points.shape[0]
+    out = np.zeros((n, n_radial * n_angular))
+    edges2, bounds = _bin_edges(n_radial, r_inner, r_outer)
+    outer2 = r_outer * r_outer
+    bin_width = 2.0 * math.pi / n_angular
+    per_radian = n_angular / (2.0 * math.pi)
+    turns = float(n_angular)
+    half = 0.5 * bin_width
+    xs = np.ascontiguousarray(points[:, 0])
+    ys = np.ascontiguousarray(points[:, 1])
+    refs = np.zeros(n)
+    if use_tangents:
+        refs[:] = tangents
+    r2_row = np.empty(n)
+    angle_row = np.empty(n)
+    edge_pairs = np.empty((max(n * (n - 1) // 2, 1), 2), dtype=np.int64)
+    n_edge = 0
+    offset_j = np.empty(n)
+    for j in range(n):
+        offset_j[j] = (math.pi + half - refs[j]) * per_radian
+    for i in range(n):
+        offset_i = (half - refs[i]) * per_radian
+        _row_geometry(xs, ys, i, r2_row, angle_row)
+        for j in range(i + 1, n):
+            r2 = r2_row[j]
+            if r2 >= outer2 + _R2_MARGIN:
+                continue
+            kr = 0
+            for q in range(1, n_radial + 1):
+                kr += r2 >= bounds[q]
+            near = r2 - bounds[kr] < _R2_MARGIN or (kr < n_radial and bounds[kr + 1] - r2 < _R2_MARGIN)
+            if not near:
+                # the pair enters both histograms: seen from j the direction is angle + pi. In bin
+                # widths from the bin edge below each reference (angle - ref + half); angles and
+                # tangents are in [-pi, pi], so one wrap brings it into [0, n_angular], where either
+                # end is an edge and takes the exact path. This order of operations rounds
+                # differently from the exact path's, far inside the margin.
+                a = angle_row[j] * per_radian
+                u = a + offset_i
+                u = u + turns if u < 0.0 else (u - turns if u >= turns else u)
+                ka_i = int(u)
+                w = a + offset_j[j]
+                w = w + turns if w < 0.0 else (w - turns if w >= turns else w)
+                ka_j = int(w)
+                f, g = u - ka_i, w - ka_j
+                inside = _ANGLE_MARGIN < f < 1.0 - _ANGLE_MARGIN and _ANGLE_MARGIN < g < 1.0 - _ANGLE_MARGIN
+                near = not inside
+            if near:
+                kr, ka_i, ka_j = _exact_pair(xs, ys, refs, i, j, r2, edges2, n_radial, n_angular, outer2)
+                edge_pairs[n_edge, 0] = i
+                edge_pairs[n_edge, 1] = j
+                n_edge += 1
+                if kr < 0:
+                    continue
+            out[i, kr * n_angular + int(ka_i)] += 1.0
+            out[j, kr * n_angular + int(ka_j)] += 1.0
+    return out, edge_pairs[:n_edge].copy()
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _normalised_rows(counts: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(rows divided by their sums, 0 where a row is empty; the sums)."""
+    n, k = counts.shape
+    out = counts.copy()
+    totals = np.zeros(n)
+    for i in range(n):
+        total = 0.0
+        for q in range(k):
+            total += counts[i, q]
+        totals[i] = total
+        if total > 0.0:
+            for q in range(k):
+                out[i, q] /= total
+    return out, totals
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _histograms_kernel(
     points: FloatArray,
     tangents: FloatArray,
@@ -292,83 +442,8 @@ def _histograms_kernel(
     r_inner: float,
     r_outer: float,
 ) -> FloatArray:
-    n = points.shape[0]
-    out = np.zeros((n, n_radial * n_angular))
-    # radial edges logspace(r_inner, r_outer, n_radial), compared squared (no sqrt, no log): bin 0
-    # is [0, r_inner), bin k is [edge_{k-1}, edge_k), beyond r_outer nothing is counted
-    edges2 = np.empty(n_radial)
-    for k in range(n_radial):
-        e = r_inner * (r_outer / r_inner) ** (k / (n_radial - 1)) if n_radial > 1 else r_outer
-        edges2[k] = e * e
-    outer2 = r_outer * r_outer
-    # the same thresholds in one row: 0, the inner edges, r_outer^2
-    bounds = np.empty(n_radial + 1)
-    bounds[0] = 0.0
-    bounds[1:n_radial] = edges2[: n_radial - 1]
-    bounds[n_radial] = outer2
-    two_pi = 2.0 * math.pi
-    # Angles (in bin widths) and squared radii are snapped to a fine grid before binning. A pair
-    # lying exactly on a bin edge (the points along the edges of a square seen at 45 degrees) would
-    # otherwise be binned by its rounding noise, which translating or scaling the shape changes;
-    # snapped, values equal up to rounding bin alike. The grid (1e-9 bin, 1e-12 in r^2) is far finer
-    # than any bin, and the full turn n_angular is on it, so the wrap-around snaps alike too.
-    snap_angle, snap_r2 = 1e9, 1e12
-    bin_width = two_pi / n_angular
-    per_radian = n_angular / two_pi
-    turns = float(n_angular)
-    per_turn = 1.0 / turns
-    # bins centred on the reference direction: neighbours along a straight edge (angle 0 or pi)
-    # sit mid-bin instead of on a bin edge, where rounding noise would flip them
-    half = 0.5 * bin_width
-    xs = np.ascontiguousarray(points[:, 0])
-    ys = np.ascontiguousarray(points[:, 1])
-    r2_row = np.empty(n)
-    angle_row = np.empty(n)
-    for i in range(n):
-        ref_i = tangents[i] if use_tangents else 0.0
-        _row_geometry(xs, ys, i, r2_row, angle_row)
-        for j in range(i + 1, n):
-            r2 = r2_row[j]
-            if r2 >= outer2 + _R2_MARGIN:
-                continue
-            kr = 0
-            for q in range(1, n_radial + 1):
-                kr += r2 >= bounds[q]
-            if r2 - bounds[kr] < _R2_MARGIN or (kr < n_radial and bounds[kr + 1] - r2 < _R2_MARGIN):
-                kr = _radial_bin(r2, edges2, n_radial, outer2, snap_r2)
-                if kr < 0:
-                    continue
-            # the pair enters both histograms: seen from j the direction is angle + pi
-            angle = angle_row[j]
-            exact = np.nan
-            u = (angle - ref_i + half) * per_radian
-            u -= turns * math.floor(u * per_turn)
-            ka = math.floor(u)
-            if _ANGLE_MARGIN < u - ka < 1.0 - _ANGLE_MARGIN:
-                ka = int(ka)
-            else:
-                exact = math.atan2(ys[j] - ys[i], xs[j] - xs[i])
-                ka = _angle_bin(exact - ref_i + half, bin_width, n_angular, snap_angle)
-            out[i, kr * n_angular + ka] += 1.0
-            ref_j = tangents[j] if use_tangents else 0.0
-            u = (angle + math.pi - ref_j + half) * per_radian
-            u -= turns * math.floor(u * per_turn)
-            ka = math.floor(u)
-            if _ANGLE_MARGIN < u - ka < 1.0 - _ANGLE_MARGIN:
-                ka = int(ka)
-            else:
-                if exact != exact:
-                    exact = math.atan2(ys[j] - ys[i], xs[j] - xs[i])
-                ka = _angle_bin(exact + math.pi - ref_j + half, bin_width, n_angular, snap_angle)
-            out[j, kr * n_angular + ka] += 1.0
-    for i in range(n):
-        total = 0.0
-        for k in range(n_radial * n_angular):
-            total += out[i, k]
-        if total > 0.0:
-            for k in range(n_radial * n_angular):
-                out[i, k] /= total
-    return out
+    counts, _ = _histogram_counts(points, tangents, use_tangents, n_radial, n_angular, r_inner, r_outer)
+    return _normalised_rows(counts)[0]
 
 
 def histograms(points: FloatArray, tangents: FloatArray, settings: ShapeContextSettings) -> FloatArray:
@@ -425,11 +500,40 @@ def _make(
     points: FloatArray, settings: ShapeContextSettings, scale: float, centre: FloatArray
 ) -> ShapeDescriptor:
     tangents = _tangents(points)
-    hist = histograms(points, tangents, settings)
-    arrays = (points, tangents, hist, np.sqrt(hist), centre)
+    counts, edge_pairs = _histogram_counts(
+        points,
+        tangents,
+        settings.rotation_invariant,
+        settings.n_radial,
+        settings.n_angular,
+        float(settings.r_inner),
+        float(settings.r_outer),
+    )
+    hist, counted = _normalised_rows(counts)
+    return _frozen(points, tangents, hist, scale, centre, settings, counted, edge_pairs)
+
+
+def _frozen(
+    points: FloatArray,
+    tangents: FloatArray,
+    hist: FloatArray,
+    scale: float,
+    centre: FloatArray,
+    settings: ShapeContextSettings,
+    counted: FloatArray,
+    edge_pairs: IntArray,
+) -> ShapeDescriptor:
+    arrays = (points, tangents, hist, np.sqrt(hist), centre, counted, edge_pairs)
     for arr in arrays:
         arr.setflags(write=False)  # shared by every match against this view
-    return ShapeDescriptor(*arrays[:4], mean_distance=scale, centre=centre, key=settings.descriptor_key())
+    return ShapeDescriptor(
+        *arrays[:4],
+        mean_distance=scale,
+        centre=centre,
+        key=settings.descriptor_key(),
+        counted=counted,
+        edge_pairs=edge_pairs,
+    )
 
 
 def describe(contour: ArrayLike, settings: ShapeContextSettings | None = None) -> ShapeDescriptor:
@@ -462,8 +566,91 @@ def mirrored(descriptor: ShapeDescriptor, settings: ShapeContextSettings) -> Sha
     """The descriptor of the contour's reflection x -> -x, counter-clockwise from the same start.
 
     Sample k of the result is the reflection of sample (n - k) mod n of ``descriptor``.
+
+    The reflection's tangents are the negated ones, and with an even ``n_angular`` its histograms are
+    this descriptor's with rows and angular bins permuted (a relative angle phi becomes pi - phi, bin
+    k becomes n_angular / 2 - k), except for the pairs binned by the exact path, which are binned
+    again in the reflection: the result is bit for bit the reflection described from scratch, at a
+    tenth of the cost (a query's reflection is made once per request, a pair's once per match).
     """
     flip = np.array([-1.0, 1.0])
     pts = descriptor.points * flip
     pts = np.concatenate([pts[:1], pts[:0:-1]])
-    return _make(pts, settings, descriptor.mean_distance, descriptor.centre * flip)
+    if settings.n_angular % 2:
+        return _make(pts, settings, descriptor.mean_distance, descriptor.centre * flip)
+    tangents = _tangents(pts)
+    counts, edge_pairs = _mirror_counts(
+        descriptor.histograms,
+        descriptor.counted,
+        descriptor.edge_pairs,
+        descriptor.points,
+        descriptor.tangents,
+        pts,
+        tangents,
+        settings.rotation_invariant,
+        settings.n_radial,
+        settings.n_angular,
+        float(settings.r_inner),
+        float(settings.r_outer),
+    )
+    hist, counted = _normalised_rows(counts)
+    return _frozen(
+        pts, tangents, hist, descriptor.mean_distance, descriptor.centre * flip, settings, counted, edge_pairs
+    )
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _mirror_counts(
+    hist: FloatArray,
+    counted: FloatArray,
+    edge_pairs: IntArray,
+    points: FloatArray,
+    tangents: FloatArray,
+    mirror_points: FloatArray,
+    mirror_tangents: FloatArray,
+    use_tangents: bool,
+    n_radial: int,
+    n_angular: int,
+    r_inner: float,
+    r_outer: float,
+) -> tuple[FloatArray, IntArray]:
+    n = hist.shape[0]
+    nb = n_radial * n_angular
+    quarter = n_angular // 2
+    counts = np.empty((n, nb))
+    for r in range(n):
+        src = (n - r) % n
+        for kr in range(n_radial):
+            for ka in range(n_angular):
+                mirror_ka = (quarter - ka) % n_angular
+                # counts were integers before the division: the rounding gives them back exactly
+                counts[r, kr * n_angular + mirror_ka] = round(hist[src, kr * n_angular + ka] * counted[src])
+    edges2, _ = _bin_edges(n_radial, r_inner, r_outer)
+    outer2 = r_outer * r_outer
+    xs, ys = np.ascontiguousarray(points[:, 0]), np.ascontiguousarray(points[:, 1])
+    mxs, mys = np.ascontiguousarray(mirror_points[:, 0]), np.ascontiguousarray(mirror_points[:, 1])
+    refs, mirror_refs = np.zeros(n), np.zeros(n)
+    if use_tangents:
+        refs[:] = tangents
+        mirror_refs[:] = mirror_tangents
+    mirror_edges = np.empty_like(edge_pairs)
+    for e in range(edge_pairs.shape[0]):
+        i, j = edge_pairs[e, 0], edge_pairs[e, 1]
+        dx, dy = xs[j] - xs[i], ys[j] - ys[i]
+        r2 = dx * dx + dy * dy
+        kr, ka_i, ka_j = _exact_pair(xs, ys, refs, i, j, r2, edges2, n_radial, n_angular, outer2)
+        mi, mj = (n - i) % n, (n - j) % n
+        lo, hi = min(mi, mj), max(mi, mj)
+        mirror_edges[e, 0], mirror_edges[e, 1] = lo, hi
+        if kr < 0:
+            continue  # not counted here, nor in the reflection (same squared distance)
+        # what the permutation put in the reflection for this pair, replaced by its own binning
+        counts[mi, kr * n_angular + (quarter - ka_i) % n_angular] -= 1.0
+        counts[mj, kr * n_angular + (quarter - ka_j) % n_angular] -= 1.0
+        mdx, mdy = mxs[hi] - mxs[lo], mys[hi] - mys[lo]
+        mkr, ka_lo, ka_hi = _exact_pair(
+            mxs, mys, mirror_refs, lo, hi, mdx * mdx + mdy * mdy, edges2, n_radial, n_angular, outer2
+        )
+        counts[lo, mkr * n_angular + ka_lo] += 1.0
+        counts[hi, mkr * n_angular + ka_hi] += 1.0
+    return counts, mirror_edges

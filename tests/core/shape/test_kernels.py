@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from app.core.shape import ShapeContextSettings, describe
+from app.core.shape import ShapeContextSettings, ShapeDescriptor, describe
 from app.core.shape.descriptor import (
     ATAN_MAX_ERROR,
     _fast_atan2,
@@ -22,6 +22,7 @@ from app.core.shape.descriptor import (
     _singular_values,
     _without_repeats,
     mean_pair_distance,
+    mirrored,
     sample_contour,
     tangent_angles,
 )
@@ -256,3 +257,51 @@ def test_repeats_are_dropped_as_consecutive_and_closing_duplicates(vertices: lis
     if len(expected) > 1 and np.all(expected[0] == expected[-1]):
         expected = expected[:-1]
     np.testing.assert_array_equal(_without_repeats(arr), expected)
+
+
+def _mirrored_from_scratch(d: ShapeDescriptor, s: ShapeContextSettings) -> np.ndarray:
+    flipped = d.points * [-1.0, 1.0]
+    flipped = np.concatenate([flipped[:1], flipped[:0:-1]])
+    args = (
+        flipped,
+        tangent_angles(flipped),
+        s.rotation_invariant,
+        s.n_radial,
+        s.n_angular,
+        s.r_inner,
+        s.r_outer,
+    )
+    return numpy_histograms(*args)
+
+
+@pytest.mark.parametrize(
+    "s",
+    [
+        ShapeContextSettings(),
+        ShapeContextSettings(rotation_invariant=False),
+        ShapeContextSettings(n_points=40, n_radial=3, n_angular=8),
+        ShapeContextSettings(n_points=37, n_angular=7),  # odd: described again, no permutation
+    ],
+    ids=["default", "fixed-frame", "eight-bins", "odd-bins"],
+)
+def test_the_reflection_derived_from_the_histograms_is_the_reflection_described(
+    s: ShapeContextSettings,
+) -> None:
+    for outline in _edge_heavy_outlines():
+        d = describe(outline, s)
+        m = mirrored(d, s)
+        np.testing.assert_array_equal(m.histograms, _mirrored_from_scratch(d, s))
+        # and back: the reflection of the reflection is the descriptor itself
+        np.testing.assert_array_equal(mirrored(m, s).histograms, d.histograms)
+
+
+@settings(max_examples=60, deadline=None)
+@given(contour=random_contours, theta=st.floats(-math.pi, math.pi), rotation_invariant=st.booleans())
+def test_the_reflection_derived_is_the_reflection_described(
+    contour: np.ndarray, theta: float, rotation_invariant: bool
+) -> None:
+    s = ShapeContextSettings(rotation_invariant=rotation_invariant)
+    d = describe(rotate(contour, theta), s)
+    m = mirrored(d, s)
+    np.testing.assert_array_equal(m.histograms, _mirrored_from_scratch(d, s))
+    np.testing.assert_array_equal(m.tangents, tangent_angles(m.points))
