@@ -416,10 +416,11 @@ def _histogram_counts(
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _normalised_rows(counts: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """(rows divided by their sums, 0 where a row is empty; the sums)."""
+def _normalised_rows(counts: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(rows divided by their sums, 0 where a row is empty; their square roots; the sums)."""
     n, k = counts.shape
     out = counts.copy()
+    roots = np.empty_like(counts)
     totals = np.zeros(n)
     for i in range(n):
         total = 0.0
@@ -429,7 +430,9 @@ def _normalised_rows(counts: FloatArray) -> tuple[FloatArray, FloatArray]:
         if total > 0.0:
             for q in range(k):
                 out[i, q] /= total
-    return out, totals
+        for q in range(k):
+            roots[i, q] = math.sqrt(out[i, q])
+    return out, roots, totals
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -473,11 +476,15 @@ def histograms(points: FloatArray, tangents: FloatArray, settings: ShapeContextS
 def mean_pair_distance(points: FloatArray) -> float:
     """Mean distance between two distinct points (the diagonal's zeros are not averaged in)."""
     n = points.shape[0]
+    row = np.empty(n)
     total: float = 0.0
     for i in range(n):
+        # a row's square roots first, in a loop that vectorises; then their sum
         for j in range(i + 1, n):
             dx, dy = points[i, 0] - points[j, 0], points[i, 1] - points[j, 1]
-            total += math.sqrt(dx * dx + dy * dy)
+            row[j] = math.sqrt(dx * dx + dy * dy)
+        for j in range(i + 1, n):
+            total += row[j]
     mean: float = 2.0 * total / (n * (n - 1))
     return mean
 
@@ -509,21 +516,22 @@ def _make(
         float(settings.r_inner),
         float(settings.r_outer),
     )
-    hist, counted = _normalised_rows(counts)
-    return _frozen(points, tangents, hist, scale, centre, settings, counted, edge_pairs)
+    hist, roots, counted = _normalised_rows(counts)
+    return _frozen(points, tangents, hist, roots, scale, centre, settings, counted, edge_pairs)
 
 
 def _frozen(
     points: FloatArray,
     tangents: FloatArray,
     hist: FloatArray,
+    roots: FloatArray,
     scale: float,
     centre: FloatArray,
     settings: ShapeContextSettings,
     counted: FloatArray,
     edge_pairs: IntArray,
 ) -> ShapeDescriptor:
-    arrays = (points, tangents, hist, np.sqrt(hist), centre, counted, edge_pairs)
+    arrays = (points, tangents, hist, roots, centre, counted, edge_pairs)
     for arr in arrays:
         arr.setflags(write=False)  # shared by every match against this view
     return ShapeDescriptor(
@@ -593,9 +601,17 @@ def mirrored(descriptor: ShapeDescriptor, settings: ShapeContextSettings) -> Sha
         float(settings.r_inner),
         float(settings.r_outer),
     )
-    hist, counted = _normalised_rows(counts)
+    hist, roots, counted = _normalised_rows(counts)
     return _frozen(
-        pts, tangents, hist, descriptor.mean_distance, descriptor.centre * flip, settings, counted, edge_pairs
+        pts,
+        tangents,
+        hist,
+        roots,
+        descriptor.mean_distance,
+        descriptor.centre * flip,
+        settings,
+        counted,
+        edge_pairs,
     )
 
 
