@@ -11,8 +11,13 @@
    re-estimation), which the bar is about, and with OpenCV's own flags (fixed frame, no mirror,
    Hungarian assignment with 25 % dummies at cost 0.2, three TPS iterations, nearest-cost D_sc), the
    like-for-like pipeline.
-2. One query against 1,400 stored views and 3. the full 980-shape bull's-eye run are timed with the
-   CLI (``cagenet bullseye``; see its ``--json`` ``seconds``), not here.
+2. One query against 1,400 stored views (``--index``): the 980 MPEG-7 silhouettes plus 420 of them
+   turned by 30-330 degrees, described once into a ``ShapeIndex``; 20 queries (a silhouette from
+   each of 20 classes, turned by 17 degrees so that it is not a stored view) with shortlists 50 and
+   100: median and max wall time per query, the cheap stage alone, and how many of the exhaustive
+   ranking's top 40 (2 x class size, the bull's-eye window) the shortlist keeps.
+3. The full 980-shape bull's-eye run is timed with the CLI: ``cagenet bullseye DIR --workers 2 --json``
+   (its last line has ``seconds``).
 
 Shapes: 100-point contours (evenly spaced by arc length along the largest external contour) of MPEG-7
 silhouettes from ../shared/data/mpeg7/png (same-class and cross-class pairs), and synthetic outlines,
@@ -26,7 +31,7 @@ side; they are on different scales (OpenCV adds 0.3 x its TPS bending term to a 
 chi-square cost) and are not compared.
 
 Run from the repository root: ``python bench/bench_shape.py [--repeats N] [--quick] [--mpeg7 DIR]
-[--frame unit|pixels] [--no-opencv]``. Wall-clock on whatever else the machine is doing; the script
+[--frame unit|pixels] [--no-opencv] [--index]``. Wall-clock on whatever else the machine is doing; the script
 asserts nothing.
 """
 
@@ -395,6 +400,86 @@ def print_summary(opencv: list[OpenCVRow] | None, ours_ms: list[float] | None) -
 
 
 # ---------------------------------------------------------------------------------------------------
+# 2. one query against 1,400 stored views
+
+INDEX_VIEWS = 1400
+INDEX_QUERIES = 20
+INDEX_WINDOW = 40  # 2 x class size: the bull's-eye window
+
+
+def index_outlines(folder: Path) -> tuple[list[FloatArray], list[str]]:
+    """The 980 silhouettes' outlines (px) and 420 turned copies of the first ones, with class labels."""
+    paths = sorted(folder.glob("*.png"))
+    outlines = [mpeg7_contour_px(p, 300) for p in paths]
+    labels = [p.stem.rsplit("-", 1)[0] for p in paths]
+    k = 0
+    while len(outlines) < INDEX_VIEWS:
+        theta = math.radians(30.0 * (1 + k % 11))
+        c, s = math.cos(theta), math.sin(theta)
+        outlines.append(outlines[k] @ np.array([[c, s], [-s, c]]))
+        labels.append(labels[k])
+        k += 1
+    return outlines, labels
+
+
+def print_index(folder: Path, repeats: int) -> None:
+    from app.core.shape import ShapeContextSettings, ShapeIndex, describe
+
+    print(f"## One query against {INDEX_VIEWS} stored views (service settings)\n")
+    if not folder.is_dir():
+        print(f"_no MPEG-7 silhouettes at {folder}: skipped_\n")
+        return
+    settings = ShapeContextSettings()
+    outlines, labels = index_outlines(folder)
+    started = time.perf_counter()
+    index = ShapeIndex([describe(o, settings) for o in outlines], settings)
+    build_s = time.perf_counter() - started
+    classes = sorted(set(labels[:980]))
+    picks = [labels.index(c) for c in classes[:: max(1, len(classes) // INDEX_QUERIES)][:INDEX_QUERIES]]
+    turn = math.radians(17.0)
+    rot = np.array([[math.cos(turn), math.sin(turn)], [-math.sin(turn), math.cos(turn)]])
+    queries = [describe(outlines[i] @ rot, settings) for i in picks]
+    print(
+        f"{len(index)} views described and indexed in {build_s:.1f} s; {len(queries)} queries, "
+        f"{repeats} timed repeats each after one warm-up\n"
+    )
+    cheap_ms = []
+    for q in queries:
+        index.cheap_distances(q)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            index.cheap_distances(q)
+            cheap_ms.append(1e3 * (time.perf_counter() - t0))
+    exhaustive = [index.query(q, shortlist=None) for q in queries]
+    truth = [{h.index for h in hits[:INDEX_WINDOW]} for hits in exhaustive]
+    rows = []
+    for shortlist in (50, 100):
+        times = []
+        kept = []
+        for q, best in zip(queries, truth, strict=True):
+            hits = index.query(q, shortlist=shortlist)
+            kept.append(len(best & {h.index for h in hits[:INDEX_WINDOW]}) / INDEX_WINDOW)
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                index.query(q, shortlist=shortlist)
+                times.append(time.perf_counter() - t0)
+        rows.append(
+            [
+                str(shortlist),
+                f"{statistics.median(times):.3f}",
+                f"{max(times):.3f}",
+                f"{statistics.median(cheap_ms):.1f}",
+                f"{100 * statistics.mean(kept):.1f} % (min {100 * min(kept):.0f} %)",
+                "yes" if statistics.median(times) <= 1.0 else "no",
+            ]
+        )
+    tables.print_table(
+        ["shortlist", "median s", "max s", "cheap stage ms", "exhaustive top 40 kept", "within 1 s"], rows
+    )
+    print()
+
+
+# ---------------------------------------------------------------------------------------------------
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -412,6 +497,7 @@ def main(argv: list[str] | None = None) -> int:
         help="unit: each contour centred, unit mean pairwise distance (default); pixels: as found",
     )
     parser.add_argument("--no-opencv", action="store_true", help="skip the OpenCV reference")
+    parser.add_argument("--index", action="store_true", help="also time a query against 1,400 stored views")
     parser.add_argument("--opencv-threads", type=int, default=None, help="cv2.setNumThreads there")
     parser.add_argument("--opencv-timeout", type=float, default=600.0, help="s, for the reference run")
     args = parser.parse_args(argv)
@@ -482,6 +568,10 @@ def main(argv: list[str] | None = None) -> int:
         "reported: OpenCV's is max(mean row minimum, mean column minimum) of its last chi-square cost "
         "matrix plus 0.3 x its accumulated TPS bending term, and asymmetric (d(a, b) != d(b, a)).\n"
     )
+
+    # 2. one query against 1,400 stored views ---------------------------------------------------------
+    if args.index:
+        print_index(args.mpeg7, 3 if args.quick else 5)
 
     return 0
 
