@@ -150,6 +150,33 @@ def chi2_costs(ha: FloatArray, hb: FloatArray) -> FloatArray:
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
+def _band_rows(Cd: FloatArray, L: IntArray, R: IntArray, skip: float, D: FloatArray) -> None:
+    """Rows 1..n of the DP over the band (row 0 set by the caller): a diagonal step matches a point of
+    each shape, a vertical or horizontal one skips a point of a or of b. Every cell a step can read
+    from outside the band is set to +inf."""
+    n = Cd.shape[0]
+    inf = np.inf
+    for i in range(1, n + 1):
+        D[i, L[i]] = inf
+        prev = D[i - 1]
+        cur = D[i]
+        crow = Cd[i - 1]
+        left = inf
+        for J in range(L[i], R[i] + 1):
+            best = prev[J] + crow[J - 1] if J >= 1 else inf
+            up = prev[J + 1] + skip
+            if up < best:
+                best = up
+            if left + skip < best:
+                best = left + skip
+            cur[J + 1] = best
+            left = best
+        if i < n:
+            for J in range(R[i] + 1, R[i + 1] + 1):
+                cur[J + 1] = inf
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _region_dp(
     Cd: FloatArray,
     s: int,
@@ -173,24 +200,7 @@ def _region_dp(
         D[0, J + 1] = (J - s) * skip if s <= J else inf
     for J in range(R[0] + 1, R[1] + 1):
         D[0, J + 1] = inf
-    for i in range(1, n + 1):
-        D[i, L[i]] = inf
-        prev = D[i - 1]
-        cur = D[i]
-        crow = Cd[i - 1]
-        left = inf
-        for J in range(L[i], R[i] + 1):
-            best = prev[J] + crow[J - 1] if J >= 1 else inf
-            up = prev[J + 1] + skip
-            if up < best:
-                best = up
-            if left + skip < best:
-                best = left + skip
-            cur[J + 1] = best
-            left = best
-        if i < n:
-            for J in range(R[i] + 1, R[i + 1] + 1):
-                cur[J + 1] = inf
+    _band_rows(Cd, L, R, skip, D)
     cost = D[n, s + m + 1]
     i, J = n, s + m
     for k in range(n + 1):
@@ -239,24 +249,7 @@ def _region_bound(
         D[0, J + 1] = (J - lo) * skip if lo < J else inf
     for J in range(R[0] + 1, R[1] + 1):
         D[0, J + 1] = inf
-    for i in range(1, n + 1):
-        D[i, L[i]] = inf
-        prev = D[i - 1]
-        cur = D[i]
-        crow = Cd[i - 1]
-        left = inf
-        for J in range(L[i], R[i] + 1):
-            best = prev[J] + crow[J - 1] if J >= 1 else inf
-            up = prev[J + 1] + skip
-            if up < best:
-                best = up
-            if left + skip < best:
-                best = left + skip
-            cur[J + 1] = best
-            left = best
-        if i < n:
-            for J in range(R[i] + 1, R[i + 1] + 1):
-                cur[J + 1] = inf
+    _band_rows(Cd, L, R, skip, D)
     bound = inf
     for J in range(max(L[n], lo + 1 + m), min(R[n], hi - 1 + m) + 1):
         v = D[n, J + 1] - (J - m - lo) * skip
