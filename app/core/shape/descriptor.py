@@ -435,20 +435,6 @@ def _normalised_rows(counts: FloatArray) -> tuple[FloatArray, FloatArray, FloatA
     return out, roots, totals
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _histograms_kernel(
-    points: FloatArray,
-    tangents: FloatArray,
-    use_tangents: bool,
-    n_radial: int,
-    n_angular: int,
-    r_inner: float,
-    r_outer: float,
-) -> FloatArray:
-    counts, _ = _histogram_counts(points, tangents, use_tangents, n_radial, n_angular, r_inner, r_outer)
-    return _normalised_rows(counts)[0]
-
-
 def histograms(points: FloatArray, tangents: FloatArray, settings: ShapeContextSettings) -> FloatArray:
     """Normalised log-polar histograms of every point against all others.
 
@@ -461,7 +447,14 @@ def histograms(points: FloatArray, tangents: FloatArray, settings: ShapeContextS
     -------
     (n, n_radial * n_angular) float64, rows summing to 1 (0 for a point with no neighbour in range).
     """
-    return _histograms_kernel(
+    counts, _ = _counts(points, tangents, settings)
+    return _normalised_rows(counts)[0]
+
+
+def _counts(
+    points: FloatArray, tangents: FloatArray, settings: ShapeContextSettings
+) -> tuple[FloatArray, IntArray]:
+    return _histogram_counts(
         np.ascontiguousarray(points, dtype=np.float64),
         np.ascontiguousarray(tangents, dtype=np.float64),
         settings.rotation_invariant,
@@ -507,15 +500,7 @@ def _make(
     points: FloatArray, settings: ShapeContextSettings, scale: float, centre: FloatArray
 ) -> ShapeDescriptor:
     tangents = _tangents(points)
-    counts, edge_pairs = _histogram_counts(
-        points,
-        tangents,
-        settings.rotation_invariant,
-        settings.n_radial,
-        settings.n_angular,
-        float(settings.r_inner),
-        float(settings.r_outer),
-    )
+    counts, edge_pairs = _counts(points, tangents, settings)
     hist, roots, counted = _normalised_rows(counts)
     return _frozen(points, tangents, hist, roots, scale, centre, settings, counted, edge_pairs)
 

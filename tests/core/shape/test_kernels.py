@@ -18,9 +18,9 @@ from app.core.shape import ShapeContextSettings, ShapeDescriptor, describe
 from app.core.shape.descriptor import (
     ATAN_MAX_ERROR,
     _fast_atan2,
-    _histograms_kernel,
     _singular_values,
     _without_repeats,
+    histograms,
     mean_pair_distance,
     mirrored,
     sample_contour,
@@ -76,7 +76,8 @@ def test_histograms_bin_exactly_as_the_plain_rule_on_edge_heavy_shapes(s: ShapeC
     for outline in _edge_heavy_outlines():
         d = describe(outline, s)
         args = (d.points, d.tangents, s.rotation_invariant, s.n_radial, s.n_angular, s.r_inner, s.r_outer)
-        np.testing.assert_array_equal(_histograms_kernel(*args), numpy_histograms(*args))
+        np.testing.assert_array_equal(histograms(d.points, d.tangents, s), numpy_histograms(*args))
+        np.testing.assert_array_equal(d.histograms, numpy_histograms(*args))
 
 
 @settings(max_examples=60, deadline=None)
@@ -95,7 +96,7 @@ def test_histograms_bin_exactly_as_the_plain_rule(
     for points in (d.points, d.points * 1.37 + 0.2):
         tangents = tangent_angles(points)
         args = (points, tangents, rotation_invariant, s.n_radial, s.n_angular, s.r_inner, s.r_outer)
-        np.testing.assert_array_equal(_histograms_kernel(*args), numpy_histograms(*args))
+        np.testing.assert_array_equal(histograms(points, tangents, s), numpy_histograms(*args))
 
 
 @settings(max_examples=60, deadline=None)
