@@ -89,6 +89,12 @@ def test_a_damaged_default_is_refused_and_every_worker_serves_the_previous_one(
 ) -> None:
     file_name, spoil, reason = DAMAGES[damage]
     with live_server(tmp_path, workers=2, token=TOKEN) as server:
+        # /readyz answered from one worker; the other may still be starting. A worker falls back on
+        # the default it verified when it started, so both must have started on the shipped one
+        # before it changes (a worker that starts after the promotion verifies the new version,
+        # and has nothing older to fall back on once that is damaged: a CI run showed it).
+        with on_both_workers(server):
+            pass
         version = copy_of_the_shipped_version(server)
         with server.client(token=TOKEN) as writer:
             assert writer.promote(version)["is_default"]
