@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from app.core.geometry import FloatArray, as_polygon, canonical_frame, polygon_area, polygon_centroid
+from app.core.vision.corners import restore_corners
 from app.core.vision.segment import Segmentation, mask_edge_field, select_object
 from app.errors import InvalidInputError
 
@@ -107,11 +108,12 @@ def _simplify(ring: FloatArray, area_tolerance: float) -> FloatArray:
 def silhouette(
     seg: Segmentation, mm_per_px: float = 1.0, *, area_tolerance: float = DEFAULT_AREA_TOLERANCE
 ) -> Silhouette:
-    """The sub-pixel outline of a segmentation, simplified within ``area_tolerance`` (relative)."""
+    """The sub-pixel outline of a segmentation, its blur-rounded corners restored (``restore_corners``),
+    simplified within ``area_tolerance`` (relative)."""
     if not (math.isfinite(mm_per_px) and mm_per_px > 0):
         raise InvalidInputError(f"mm_per_px must be a number > 0, got {mm_per_px!r}")
     ring = _outer_contour(seg.edge_field, seg.edge_level, seg.bbox_px)
-    ring = _simplify(ring, area_tolerance)
+    ring = _simplify(restore_corners(ring, seg.edge_field), area_tolerance)
     contour_px = as_polygon(ring, name="contour")
     polygon_mm = as_polygon(px_to_mm(contour_px, mm_per_px), name="silhouette")
     cu, cv = polygon_centroid(contour_px)

@@ -24,9 +24,10 @@ from tests.core.vision import synth
 SEEDS = range(200)
 BAR = 0.97
 # Measured on SEEDS with app/core/vision/segment.py of 2026-12-13 19:00: floors to keep (module docstring).
-# (The exact quadric background of 19:00 moved seed 78's outline from 0.97015 to 0.96998: 153 -> 152.)
+# (The exact quadric background of 19:00 moved seed 78's outline from 0.97015 to 0.96998: 153 -> 152;
+# restoring the blur-rounded corners of the outline, 2026-12-22: 152 -> 154.)
 MASK_FLOOR = 157 / 200
-SILHOUETTE_FLOOR = 152 / 200
+SILHOUETTE_FLOOR = 154 / 200
 
 
 @dataclass(frozen=True)
