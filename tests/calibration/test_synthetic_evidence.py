@@ -114,10 +114,10 @@ def test_rectified_polygon_matches_the_true_one(shape: str, camera_name: str) ->
     hausdorff = shapely.hausdorff_distance(
         shapely.Polygon(rectified).exterior, shapely.Polygon(polygon).exterior, densify=0.01
     )
-    # measured: area within 0.5 %, Hausdorff 0.10-0.64 mm (the silhouette's corner rounding; with the
-    # true homography instead of the markers' it is the same to 0.1 mm)
+    # measured: area -0.08 to -0.39 %, Hausdorff 0.02-0.11 mm (0.26-0.64 before the blur-rounded
+    # corners were restored); the issue's bars are 1 % and 1 mm, the tighter bound keeps the restoration
     assert area_error < 0.01, f"area off by {area_error:.2%}"
-    assert hausdorff < 1.0, f"Hausdorff distance {hausdorff:.3f} mm"
+    assert hausdorff < 0.25, f"Hausdorff distance {hausdorff:.3f} mm"
     image = outcome.document["object"]["image"]
     assert image["mm_per_px"] is None and image["area_mm2"] == pytest.approx(
         abs(polygon_area(rectified)), rel=1e-6
@@ -129,15 +129,14 @@ NOISE_SEEDS = range(6)
 
 @pytest.mark.slow
 @pytest.mark.parametrize("camera_name", ["tilt35-az0", "tilt35-az90", "tilt35-az200"])
-@pytest.mark.parametrize("shape", ["ellipse", "l_shape", "rectangle"])
+@pytest.mark.parametrize("shape", ["ellipse", "l_shape", "rectangle", "hexagon"])
 def test_caging_set_from_the_oblique_image_matches_the_true_polygons(shape: str, camera_name: str) -> None:
-    """Over six draws of the image noise. Convex shapes: every draw >= 0.9 (measured over 24 draws:
-    ellipse 0.97-0.99, rectangle 0.95-0.99). The L-shape's spill level moves by ~1 mm with sub-mm
-    changes of its inner corner, so one draw can fall short even top-down at a known scale (24 draws:
-    top-down median 0.99, min 0.69; at 35 degrees medians 0.95-0.98, 75-100 % of draws >= 0.9): its
-    median must reach 0.9. Not the hexagon: its basins are shallow (depth 4 % of g0) and its IoU is
-    0.86 already top-down, 0.78-0.85 at 35 degrees, the same with the true homography as with the
-    markers' (the calibration adds nothing measurable: the silhouette limits it)."""
+    """Over six draws of the image noise. Convex shapes: every draw >= 0.9 (measured over 24 draws at
+    35 degrees: ellipse 0.97-0.99, rectangle and hexagon 0.97-1.00; the hexagon was 0.78-0.85 before
+    the outline's blur-rounded corners were restored, its basins being 4 % deep). The L-shape's g
+    minimum sits on a discontinuity of g (the pins drop past its inner corner), so which grid cell
+    holds it, and with it the section plane, flips with sub-0.1 mm changes of the outline (its true
+    polygon moved by 0.02 mm gives 0.69 or 0.99 alike): its median must reach 0.9."""
     camera, polygon = CAMERAS[camera_name], SHAPES[shape]()
     frame, mount = robot_from_document(ROBOT)
     ious = []
