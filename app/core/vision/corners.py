@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from app.core.geometry import FloatArray
@@ -113,40 +114,93 @@ def _split_vertices(ring_px: FloatArray) -> NDArray[np.int64]:
     return np.flatnonzero(np.isin(keys, np.ascontiguousarray(approx).view(np.int64).ravel()))
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _fit_sides(
+    ring_px: FloatArray, arc: FloatArray, bounds: NDArray[np.int64], reach: float
+) -> tuple[
+    NDArray[np.bool_], FloatArray, FloatArray, NDArray[np.int64], NDArray[np.int64]
+]:  # pragma: no cover - compiled
+    """Per edge of the split: whether it is straight beyond ``reach`` of its ends, its fitted line
+    (centre, unit direction along the ring) and the first and last ring index it was fitted to."""
+    m = len(bounds) - 1
+    n = len(ring_px)
+    straight = np.zeros(m, dtype=np.bool_)
+    centres = np.zeros((m, 2))
+    directions = np.zeros((m, 2))
+    firsts = np.zeros(m, dtype=np.int64)
+    lasts = np.zeros(m, dtype=np.int64)
+    for k in range(m):
+        s0, s1 = arc[bounds[k]], arc[bounds[k + 1]]
+        if (s1 - s0) - 2 * reach < MIN_SIDE_PX:
+            continue
+        first, last, count = -1, -1, 0
+        sx = sy = 0.0
+        for i in range(bounds[k], bounds[k + 1]):
+            if s0 + reach <= arc[i] <= s1 - reach:
+                if first < 0:
+                    first = i
+                last = i
+                count += 1
+                sx += ring_px[i, 0]
+                sy += ring_px[i, 1]
+        if count < 5:
+            continue
+        cx, cy = sx / count, sy / count
+        sxx = syy = sxy = 0.0
+        for i in range(first, last + 1):
+            dx, dy = ring_px[i, 0] - cx, ring_px[i, 1] - cy
+            sxx += dx * dx
+            syy += dy * dy
+            sxy += dx * dy
+        angle = 0.5 * math.atan2(2 * sxy, sxx - syy)  # the total-least-squares direction
+        ux, uy = math.cos(angle), math.sin(angle)
+        a, b = bounds[k], bounds[k + 1] % n
+        if ux * (ring_px[b, 0] - ring_px[a, 0]) + uy * (ring_px[b, 1] - ring_px[a, 1]) < 0:
+            ux, uy = -ux, -uy
+        residual = 0.0
+        for i in range(first, last + 1):
+            residual = max(residual, abs((ring_px[i, 0] - cx) * uy - (ring_px[i, 1] - cy) * ux))
+        if residual > STRAIGHT_PX:
+            continue
+        straight[k] = True
+        centres[k, 0], centres[k, 1] = cx, cy
+        directions[k, 0], directions[k, 1] = ux, uy
+        firsts[k], lasts[k] = first, last
+    return straight, centres, directions, firsts, lasts
+
+
 def _straight_sides(
     ring_px: FloatArray, arc: FloatArray, bounds: NDArray[np.int64], reach: float
 ) -> list[_Side]:
     """The split's edges that are straight beyond ``reach`` of their ends, as fitted lines in ring
     order. Edge k runs from ring point ``bounds[k]`` to ``bounds[k + 1]`` (``bounds`` starts at 0 and
     ends at K, the first point again); ``arc`` (K + 1,) is the arc length at each point."""
-    n = len(ring_px)
-    length = np.diff(arc[bounds])
-    edge = np.searchsorted(bounds, np.arange(n), side="right") - 1
-    along = arc[:n] - arc[bounds[edge]]
-    usable = length - 2 * reach >= MIN_SIDE_PX
-    inner = np.flatnonzero(usable[edge] & (along >= reach) & (along <= length[edge] - reach))
-    if len(inner) == 0:
-        return []
-    e, pts = edge[inner], ring_px[inner]
-    m = len(length)
-    count = np.bincount(e, minlength=m).astype(np.float64)
-    safe = np.maximum(count, 1.0)
-    centre = np.stack([np.bincount(e, pts[:, 0], m), np.bincount(e, pts[:, 1], m)], axis=1) / safe[:, None]
-    d = pts - centre[e]
-    sxx, syy = np.bincount(e, d[:, 0] ** 2, m), np.bincount(e, d[:, 1] ** 2, m)
-    sxy = np.bincount(e, d[:, 0] * d[:, 1], m)
-    angle = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # the total-least-squares direction
-    direction = np.stack([np.cos(angle), np.sin(angle)], axis=1)
-    chord = ring_px[bounds[1:] % n] - ring_px[bounds[:-1]]
-    direction[np.einsum("ij,ij->i", direction, chord) < 0] *= -1
-    residual = np.zeros(m)
-    np.maximum.at(residual, e, np.abs(d[:, 0] * direction[e, 1] - d[:, 1] * direction[e, 0]))
-    first = np.full(m, n)
-    last = np.full(m, -1)
-    np.minimum.at(first, e, inner)
-    np.maximum.at(last, e, inner)
-    straight = (count >= 5) & (residual <= STRAIGHT_PX)
-    return [_Side(centre[k], direction[k], int(first[k]), int(last[k])) for k in np.flatnonzero(straight)]
+    straight, centres, directions, firsts, lasts = _fit_sides(ring_px, arc, bounds, reach)
+    return [_Side(centres[k], directions[k], int(firsts[k]), int(lasts[k])) for k in np.flatnonzero(straight)]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _profile_ratios(
+    field: NDArray[np.float32], points_px: FloatArray, normals: FloatArray
+) -> FloatArray:  # pragma: no cover - compiled
+    """Per point: the field's rise over +-0.5 px along the normal over its rise over +-3 px (NaN where
+    the latter is 0). Bilinear readings, coordinates clamped to the image."""
+    h, w = field.shape
+    offsets = (3.0, -3.0, 0.5, -0.5)
+    out = np.empty(len(points_px))
+    reading = np.empty(4)
+    for i in range(len(points_px)):
+        for k in range(4):
+            u = min(max(points_px[i, 0] + offsets[k] * normals[i, 0], 0.0), w - 1.0)
+            v = min(max(points_px[i, 1] + offsets[k] * normals[i, 1], 0.0), h - 1.0)
+            c0, r0 = min(int(u), w - 2), min(int(v), h - 2)
+            fu, fv = u - c0, v - r0
+            top = field[r0, c0] * (1 - fu) + field[r0, c0 + 1] * fu
+            bottom = field[r0 + 1, c0] * (1 - fu) + field[r0 + 1, c0 + 1] * fu
+            reading[k] = top * (1 - fv) + bottom * fv
+        height = abs(reading[0] - reading[1])
+        out[i] = abs(reading[2] - reading[3]) / height if height > 0 else np.nan
+    return out
 
 
 def edge_blur_px(
@@ -156,42 +210,97 @@ def edge_blur_px(
 
     A step blurred by sigma rises by erf(h / (sigma sqrt 2)) of its height over +-h. The profile is read
     at +-0.5 px and +-3 px along each point's normal; sigma solves that ratio for the median point.
-    None when the field shows no edge there or one sharper than the reading can resolve.
+    None when the field shows no edge there, or a ratio no Gaussian blur gives.
     """
-    from scipy.ndimage import map_coordinates
-    from scipy.optimize import brentq
-    from scipy.special import erf
+    from scipy.special import erfinv
 
-    # only the window the readings reach: the field is the whole image
-    h, w = edge_field.shape
-    u0, v0 = np.maximum(np.floor(points_px.min(axis=0)).astype(int) - 4, 0)
-    u1, v1 = np.minimum(np.ceil(points_px.max(axis=0)).astype(int) + 5, [w, h])
-    field = np.asarray(edge_field[v0:v1, u0:u1], dtype=np.float64)
-    origin = np.array([u0, v0], dtype=np.float64)
-
-    offsets = np.array([3.0, -3.0, 0.5, -0.5])
-    q = (points_px[None, :, :] + offsets[:, None, None] * normals[None, :, :] - origin).reshape(-1, 2)
-    reading = map_coordinates(field, [q[:, 1], q[:, 0]], order=1, mode="nearest").reshape(4, -1)
-    height, rise = np.abs(reading[0] - reading[1]), np.abs(reading[2] - reading[3])
-    ok = height > 0
-    if not ok.any():
+    field = np.asarray(edge_field, dtype=np.float32)
+    if min(field.shape) < 2:
         return None
-    ratio = float(np.median(rise[ok] / height[ok]))
-
-    def excess(sigma: float) -> float:
-        return float(erf(0.5 / (sigma * math.sqrt(2))) / erf(3.0 / (sigma * math.sqrt(2)))) - ratio
-
-    lo, hi = 0.05, 10.0
-    if not excess(hi) < 0 < excess(lo):
+    points = np.ascontiguousarray(points_px, dtype=np.float64)
+    ratios = _profile_ratios(field, points, np.ascontiguousarray(normals, dtype=np.float64))
+    ratios = ratios[np.isfinite(ratios)]
+    if len(ratios) == 0:
         return None
-    return float(brentq(excess, lo, hi, xtol=1e-4))
+    ratio = float(np.median(ratios))
+    # from sigma -> 0 (ratio 1) to sigma -> infinity (1/6); the fixed point converges in a few steps
+    if not 1 / 6 < ratio < 1:
+        return None
+    sigma = 0.5 / (math.sqrt(2) * float(erfinv(ratio)))
+    for _ in range(50):
+        updated = 0.5 / (math.sqrt(2) * float(erfinv(ratio * math.erf(3.0 / (sigma * math.sqrt(2))))))
+        if abs(updated - sigma) < 1e-6:
+            break
+        sigma = updated
+    return sigma
 
 
-def _distance_to_polyline(point: FloatArray, polyline: FloatArray) -> float:
-    start, step = polyline[:-1], np.diff(polyline, axis=0)
-    squared = np.maximum(np.einsum("ij,ij->i", step, step), 1e-300)
-    t = np.clip(np.einsum("ij,ij->i", point - start, step) / squared, 0.0, 1.0)
-    return float(np.min(np.linalg.norm(start + t[:, None] * step - point, axis=1)))
+@njit(cache=True, nogil=True, error_model="numpy")
+def _corners_between(
+    ring_px: FloatArray,
+    centres: FloatArray,
+    directions: FloatArray,
+    firsts: NDArray[np.int64],
+    lasts: NDArray[np.int64],
+    reach: float,
+    sigma: float,
+    turns: FloatArray,
+    retreats: FloatArray,
+) -> tuple[NDArray[np.bool_], FloatArray, NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover
+    """For each side j and the next, whether their corner qualifies (module docstring), the corner,
+    and the unwrapped ring indices [start, stop) of the rounded stretch it replaces."""
+    n, count = len(ring_px), len(centres)
+    ok = np.zeros(count, dtype=np.bool_)
+    corners = np.zeros((count, 2))
+    starts = np.zeros(count, dtype=np.int64)
+    stops = np.zeros(count, dtype=np.int64)
+    lo, hi = math.radians(MIN_TURN_DEG), math.radians(MAX_TURN_DEG)
+    for j in range(count):
+        k = (j + 1) % count
+        ax, ay, bx, by = directions[j, 0], directions[j, 1], directions[k, 0], directions[k, 1]
+        cross = ax * by - ay * bx
+        turn = math.atan2(cross, ax * bx + ay * by)
+        if not lo <= abs(turn) <= hi:
+            continue
+        # the rounded stretch between the two fitted ones (it wraps past the ring's start after the
+        # last side)
+        start = lasts[j] + 1
+        stop = firsts[k] + (n if firsts[k] <= lasts[j] else 0)
+        if stop <= start:
+            continue
+        # the intersection a + t da = b + u db, by Cramer's rule
+        rx, ry = centres[k, 0] - centres[j, 0], centres[k, 1] - centres[j, 1]
+        t = (rx * by - ry * bx) / cross
+        u = (rx * ay - ry * ax) / cross
+        cx, cy = centres[j, 0] + t * ax, centres[j, 1] + t * ay
+        end_a = ax * (ring_px[lasts[j], 0] - centres[j, 0]) + ay * (ring_px[lasts[j], 1] - centres[j, 1])
+        start_b = bx * (ring_px[firsts[k], 0] - centres[k, 0]) + by * (ring_px[firsts[k], 1] - centres[k, 1])
+        if t < end_a or u > start_b:
+            continue  # the sides meet behind their own fitted stretches: not this corner
+        rounded_within_reach = True
+        for i in range(start, stop):
+            px, py = ring_px[i % n, 0], ring_px[i % n, 1]
+            off_a = abs(-ay * (px - centres[j, 0]) + ax * (py - centres[j, 1]))
+            off_b = abs(-by * (px - centres[k, 0]) + bx * (py - centres[k, 1]))
+            if min(off_a, off_b) > STRAIGHT_PX and math.hypot(px - cx, py - cy) > reach:
+                rounded_within_reach = False
+                break
+        if not rounded_within_reach:
+            continue
+        # how far the outline, from the last fitted point to the next side's first, is from the corner
+        retreat = math.inf
+        for i in range(start - 1, stop):
+            x0, y0 = ring_px[i % n, 0], ring_px[i % n, 1]
+            dx, dy = ring_px[(i + 1) % n, 0] - x0, ring_px[(i + 1) % n, 1] - y0
+            squared = dx * dx + dy * dy
+            f = 0.0 if squared == 0 else min(max(((cx - x0) * dx + (cy - y0) * dy) / squared, 0.0), 1.0)
+            retreat = min(retreat, math.hypot(x0 + f * dx - cx, y0 + f * dy - cy))
+        if retreat > RETREAT_SLACK * np.interp(abs(turn), turns, retreats) * sigma + RETREAT_SLACK_PX:
+            continue  # rounder than a sharp corner under this blur: a real fillet
+        ok[j] = True
+        corners[j, 0], corners[j, 1] = cx, cy
+        starts[j], stops[j] = start, stop
+    return ok, corners, starts, stops
 
 
 def restore_corners(ring_px: FloatArray, edge_field: NDArray[np.floating]) -> FloatArray:
@@ -235,37 +344,28 @@ def restore_corners(ring_px: FloatArray, edge_field: NDArray[np.floating]) -> Fl
     reach = max(MIN_REACH_PX, 3.0 * sigma)
     if reach > MIN_REACH_PX:
         sides = _straight_sides(ring_px, arc, bounds, reach)
+        if len(sides) < 2:
+            return given
     turns, retreats = _retreat_table()
+    ok, found, starts, stops = _corners_between(
+        ring_px,
+        np.array([side.centre for side in sides]),
+        np.array([side.direction for side in sides]),
+        np.array([side.first for side in sides], dtype=np.int64),
+        np.array([side.last for side in sides], dtype=np.int64),
+        reach,
+        sigma,
+        turns,
+        retreats,
+    )
     drop = np.zeros(n, dtype=bool)
     corners: dict[int, FloatArray] = {}  # ring index the corner takes the place of -> corner
-    for j, a in enumerate(sides):
-        b = sides[(j + 1) % len(sides)]
-        cross = a.direction[0] * b.direction[1] - a.direction[1] * b.direction[0]
-        turn = math.atan2(cross, a.direction @ b.direction)
-        if not math.radians(MIN_TURN_DEG) <= abs(turn) <= math.radians(MAX_TURN_DEG):
-            continue
-        # the rounded stretch between the two fitted ones (it wraps past the ring's start after the
-        # last side)
-        gap = np.arange(a.last + 1, b.first + (n if b.first <= a.last else 0)) % n
-        # the intersection a.centre + t a.direction = b.centre + u b.direction, by Cramer's rule
-        r = b.centre - a.centre
-        t = (r[0] * b.direction[1] - r[1] * b.direction[0]) / cross
-        u = (r[0] * a.direction[1] - r[1] * a.direction[0]) / cross
-        corner = a.centre + t * a.direction
-        if t < a.direction @ (ring_px[a.last] - a.centre) or u > b.direction @ (ring_px[b.first] - b.centre):
-            continue  # the sides meet behind their own fitted stretches: not this corner
-        pts = ring_px[gap]
-        on_a = np.abs((pts - a.centre) @ a.normal) <= STRAIGHT_PX
-        on_b = np.abs((pts - b.centre) @ b.normal) <= STRAIGHT_PX
-        if not np.all(on_a | on_b | (np.linalg.norm(pts - corner, axis=1) <= reach)):
-            continue  # rounded further than the blur reaches
-        retreat = _distance_to_polyline(corner, ring_px[np.r_[a.last, gap, b.first]])
-        if retreat > RETREAT_SLACK * float(np.interp(abs(turn), turns, retreats)) * sigma + RETREAT_SLACK_PX:
-            continue  # rounder than a sharp corner under this blur: a real fillet
-        if len(gap) == 0 or drop[gap].any():
+    for j in np.flatnonzero(ok):
+        gap = np.arange(starts[j], stops[j]) % n
+        if drop[gap].any():
             continue
         drop[gap] = True
-        corners[int(gap[0])] = corner
+        corners[int(gap[0])] = found[j]
     if not corners:
         return given
     keep = ~drop
