@@ -38,13 +38,19 @@ def malloc_trim() -> Callable[[int], int] | None:
 
 
 class HeapTrimmer:
-    """Trims in a thread of its own when the worker falls idle, at most once per ``interval_s``.
+    """Trims in a thread of its own once the worker has stayed idle for ``interval_s``, and at most
+    once per ``interval_s``.
 
-    ``when_idle(still_idle)`` is called when a worker's last caging computation has finished (none
-    running, none waiting). The trim runs at once, or, within ``interval_s`` of the last one, when
-    that interval is over and only if ``still_idle()`` then: the end of a burst is always trimmed,
-    and a busy worker never is (it reuses the freed memory instead). The answer goes out while the
-    trim runs, which takes a few ms. ``observe`` gets each trim's duration in seconds (the metrics).
+    ``when_idle(idle_for)`` is called when a worker's last caging computation has finished (none
+    running, none waiting); ``idle_for()`` then tells how long the worker has been idle since, or None
+    while it is busy. The trim waits until the worker has been idle for the whole interval: the end of
+    a burst is always trimmed, a busy worker never is (it reuses the freed memory instead), and
+    neither is one serving a steady stream of requests one at a time. That last case was the cost of
+    trimming as soon as a worker fell idle: a controller sending one request after another left the
+    worker idle for a few ms between them, a trim gave the freed heap back, and the next request
+    faulted it in again, about 20 ms of CPU per request on `both` (147 against 127 ms, one worker at
+    concurrency 1). The answer goes out while a trim runs, which takes a few ms. ``observe`` gets each
+    trim's duration in seconds (the metrics).
     """
 
     def __init__(
@@ -65,23 +71,33 @@ class HeapTrimmer:
     def enabled(self) -> bool:
         return self.interval_s > 0 and self._trim is not None
 
-    def when_idle(self, still_idle: Callable[[], bool] = lambda: True) -> threading.Timer | None:
-        """Schedule a trim unless one is already scheduled; the timer thread, or None."""
+    def when_idle(self, idle_for: Callable[[], float | None] = lambda: math.inf) -> threading.Thread | None:
+        """Schedule a trim unless one is already scheduled; the thread that waits for it, or None."""
         if not self.enabled:
             return None
         with self._lock:
             if self._pending:
-                return None
+                return None  # the scheduled one reads idle_for() again when its wait is over
             self._pending = True
-        delay = max(0.0, self._last + self.interval_s - time.monotonic())
-        timer = threading.Timer(delay, self._run, args=(still_idle,))
-        timer.name, timer.daemon = "cagenet-heap-trim", True
-        timer.start()
-        return timer
+        thread = threading.Thread(target=self._run, args=(idle_for,), name="cagenet-heap-trim", daemon=True)
+        thread.start()
+        return thread
 
-    def _run(self, still_idle: Callable[[], bool]) -> None:
+    def _wait_left(self, idle_s: float) -> float:
+        now = time.monotonic()
+        return max(0.0, self.interval_s - idle_s, self._last + self.interval_s - now)
+
+    def _run(self, idle_for: Callable[[], float | None]) -> None:
         try:
-            if still_idle() and self._trim is not None:
+            while True:
+                idle_s = idle_for()
+                if idle_s is None:
+                    return  # busy again: its next idle moment schedules anew
+                wait = self._wait_left(idle_s)
+                if wait <= 0:
+                    break
+                time.sleep(wait)
+            if self._trim is not None:
                 started = time.perf_counter()
                 self._trim(0)
                 self._last = time.monotonic()

@@ -78,8 +78,8 @@ class Settings(BaseSettings):
         1.0,
         ge=0,
         le=3600,
-        description="when a worker falls idle, malloc_trim (glibc: freed heap back to the system) at "
-        "most once per this many seconds; 0 turns it off",
+        description="once a worker has been idle this many seconds, malloc_trim (glibc: freed heap back "
+        "to the system), at most once per this interval; 0 turns it off",
     )
     compute_slots: int = Field(
         2,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, TypeVar, cast
@@ -38,6 +39,7 @@ class ServiceState:
     labelled_lock: threading.Lock = field(default_factory=threading.Lock)
     _compute: anyio.CapacityLimiter | None = None
     _computing: int = 0  # only the event loop's thread changes it
+    _idle_since: float = 0.0  # time.monotonic() when _computing last fell to 0
 
     async def compute(self, function: Callable[..., T], *args: Any) -> T:
         """``function(*args)`` in a thread, once one of the worker's ``compute_slots`` is free."""
@@ -49,7 +51,12 @@ class ServiceState:
         finally:
             self._computing -= 1
             if self._computing == 0:
-                self.heap.when_idle(lambda: self._computing == 0)
+                self._idle_since = time.monotonic()
+                self.heap.when_idle(self._idle_for)
+
+    def _idle_for(self) -> float | None:
+        """Seconds since the last computation ended, None while one runs or waits."""
+        return None if self._computing else time.monotonic() - self._idle_since
 
     @classmethod
     def from_settings(cls, settings: Settings) -> ServiceState:

@@ -27,7 +27,7 @@ class FakeTrim:
 def test_a_trim_runs_in_its_own_thread_at_most_once_per_interval() -> None:
     trim, seen = FakeTrim(), list[float]()
     trimmer = HeapTrimmer(0.3, trim=trim, observe=seen.append)
-    first = trimmer.when_idle()
+    first = trimmer.when_idle()  # idle for ever: at once
     assert first is not None and first is not threading.current_thread()
     first.join()
     assert trim.calls == [0] and len(seen) == 1 and seen[0] >= 0
@@ -47,7 +47,7 @@ def test_a_worker_busy_again_when_the_interval_ends_is_not_trimmed() -> None:
     first = trimmer.when_idle()
     assert first is not None
     first.join()
-    later = trimmer.when_idle(still_idle=lambda: False)
+    later = trimmer.when_idle(idle_for=lambda: None)
     assert later is not None
     later.join()
     assert trim.calls == [0], "busy: no trim"
@@ -55,6 +55,26 @@ def test_a_worker_busy_again_when_the_interval_ends_is_not_trimmed() -> None:
     assert again is not None
     again.join()
     assert trim.calls == [0, 0]
+
+
+def test_a_steady_stream_of_requests_is_not_trimmed_until_it_stops() -> None:
+    """One request after another leaves the worker idle for moments only: the trim waits for a whole
+    interval of idleness, counted from the last computation's end."""
+    trim = FakeTrim()
+    trimmer = HeapTrimmer(0.2, trim=trim)
+    idle_since = [time.monotonic()]
+    trimmed_at: list[float] = []
+    trimmer._observe = lambda _: trimmed_at.append(time.monotonic())
+    waiting = trimmer.when_idle(lambda: time.monotonic() - idle_since[0])
+    assert waiting is not None
+    for _ in range(5):  # a request every 0.1 s, each over at once
+        time.sleep(0.1)
+        idle_since[0] = time.monotonic()
+        assert trimmer.when_idle(lambda: time.monotonic() - idle_since[0]) is None, "still scheduled"
+        assert trim.calls == []
+    waiting.join()
+    assert trim.calls == [0]
+    assert trimmed_at[0] - idle_since[0] >= 0.2
 
 
 def test_off_when_the_interval_is_zero_or_the_c_library_has_no_trim() -> None:
@@ -86,8 +106,9 @@ def test_the_worker_trims_only_once_no_computation_runs_or_waits(
     client = make_client(compute_slots=1)
     state = client.app.state.cagenet  # type: ignore[attr-defined]
 
-    def when_idle(still_idle: Any) -> None:
+    def when_idle(idle_for: Any) -> None:
         idle_at.append(state._computing)
+        assert idle_for() is not None and idle_for() >= 0
 
     monkeypatch.setattr(state.heap, "when_idle", when_idle)
     body = {"polygon_mm": RECTANGLE, "method": "analytic"}
