@@ -154,17 +154,23 @@ def test_kill_at_every_step_of_each_write(zygote: Zygote, fast_tmp: Path) -> Non
     assert observed.with_tmp_leftover > 0 and observed.with_other_leftover > 0
 
 
-def run_random_kills(zygote: Zygote, root: Path, repeats: int, seed: int) -> Observed:
+def run_random_kills(
+    zygote: Zygote, root: Path, repeats: int, seed: int, *, until_mid_save: int = 0
+) -> Observed:
+    """``repeats`` kills at random moments, then more (up to ``until_mid_save`` in all) until one has
+    landed in the middle of a save."""
     rng = random.Random(seed)
     seeded_store(root)
     observed = Observed()
-    for repeat in range(repeats):
+    repeat = 0
+    while repeat < repeats or (observed.with_tmp_leftover == 0 and repeat < until_mid_save):
         pid = zygote.start(f"loop {root} {seed * 1000 + repeat}")
         time.sleep(rng.uniform(0.0, 0.12))  # a save takes ~15 ms on this disk, mostly fsync
         os.kill(pid, signal.SIGKILL)
         assert zygote.reap(pid) == -signal.SIGKILL  # killed, not crashed on its own
         check_store(root, observed)
         assert ModelStore(root).default_version() is not None
+        repeat += 1
     assert_cleaned_by_next_save(root)
     return observed
 
@@ -179,8 +185,11 @@ def test_kill_at_random_points_20_times(zygote: Zygote, tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_kill_at_random_points_50_times(zygote: Zygote, tmp_path: Path) -> None:
-    observed = run_random_kills(zygote, tmp_path / "store", repeats=50, seed=2)
-    assert observed.repeats == 50 and observed.with_tmp_leftover > 0
+    """At least 50 kills, and at least one mid-save: how many of 50 land mid-save depends on how long a
+    save's fsyncs take on the disk at the time (a CI run once had none in 50), so more are made, up
+    to 250, until one has."""
+    observed = run_random_kills(zygote, tmp_path / "store", repeats=50, seed=2, until_mid_save=250)
+    assert observed.repeats >= 50 and observed.with_tmp_leftover > 0
 
 
 def test_kill_a_freshly_started_writer(tmp_path: Path) -> None:
