@@ -23,7 +23,6 @@ sigma 0.7 px is kept, a sharp corner is restored to 0.1 px.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
@@ -89,18 +88,6 @@ def sharp_corner_retreat(turn_rad: float) -> float:
 def _retreat_table() -> tuple[FloatArray, FloatArray]:
     turns = np.radians(np.arange(MIN_TURN_DEG, MAX_TURN_DEG + 0.5, 1.0))
     return turns, np.array([sharp_corner_retreat(float(t)) for t in turns])
-
-
-@dataclass(frozen=True)
-class _Side:
-    centre: FloatArray
-    direction: FloatArray  # unit, along the ring
-    first: int  # the fitted stretch: ring indices
-    last: int
-
-    @property
-    def normal(self) -> FloatArray:
-        return np.array([-self.direction[1], self.direction[0]])
 
 
 def _split_vertices(ring_px: FloatArray) -> NDArray[np.int64]:
@@ -171,12 +158,13 @@ def _fit_sides(
 
 def _straight_sides(
     ring_px: FloatArray, arc: FloatArray, bounds: NDArray[np.int64], reach: float
-) -> list[_Side]:
-    """The split's edges that are straight beyond ``reach`` of their ends, as fitted lines in ring
-    order. Edge k runs from ring point ``bounds[k]`` to ``bounds[k + 1]`` (``bounds`` starts at 0 and
-    ends at K, the first point again); ``arc`` (K + 1,) is the arc length at each point."""
+) -> tuple[FloatArray, FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+    """The split's edges that are straight beyond ``reach`` of their ends, in ring order: their fitted
+    lines (centres, unit directions along the ring) and the first and last ring index fitted. Edge k
+    runs from ring point ``bounds[k]`` to ``bounds[k + 1]`` (``bounds`` starts at 0 and ends at K, the
+    first point again); ``arc`` (K + 1,) is the arc length at each point."""
     straight, centres, directions, firsts, lasts = _fit_sides(ring_px, arc, bounds, reach)
-    return [_Side(centres[k], directions[k], int(firsts[k]), int(lasts[k])) for k in np.flatnonzero(straight)]
+    return centres[straight], directions[straight], firsts[straight], lasts[straight]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -328,48 +316,33 @@ def restore_corners(ring_px: FloatArray, edge_field: NDArray[np.floating]) -> Fl
     ring_px = np.roll(ring_px, -int(vertices[0]), axis=0)
     bounds = np.append(vertices - vertices[0], n)
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.roll(ring_px, -1, axis=0) - ring_px, axis=1))])
-    sides = _straight_sides(ring_px, arc, bounds, MIN_REACH_PX)
-    if len(sides) < 2:
+    centres, directions, firsts, lasts = _straight_sides(ring_px, arc, bounds, MIN_REACH_PX)
+    if len(centres) < 2:
         return given
-    fitted = [np.arange(side.first, side.last + 1) for side in sides]
-    sigma = edge_blur_px(
-        edge_field,
-        ring_px[np.concatenate(fitted)],
-        np.concatenate(
-            [np.broadcast_to(side.normal, (len(i), 2)) for i, side in zip(fitted, sides, strict=True)]
-        ),
-    )
+    fitted = np.concatenate([np.arange(f, z + 1) for f, z in zip(firsts, lasts, strict=True)])
+    side = np.repeat(np.arange(len(centres)), lasts - firsts + 1)
+    normals = np.stack([-directions[:, 1], directions[:, 0]], axis=1)
+    sigma = edge_blur_px(edge_field, ring_px[fitted], normals[side])
     if sigma is None:
         return given
     reach = max(MIN_REACH_PX, 3.0 * sigma)
     if reach > MIN_REACH_PX:
-        sides = _straight_sides(ring_px, arc, bounds, reach)
-        if len(sides) < 2:
+        centres, directions, firsts, lasts = _straight_sides(ring_px, arc, bounds, reach)
+        if len(centres) < 2:
             return given
     turns, retreats = _retreat_table()
     ok, found, starts, stops = _corners_between(
-        ring_px,
-        np.array([side.centre for side in sides]),
-        np.array([side.direction for side in sides]),
-        np.array([side.first for side in sides], dtype=np.int64),
-        np.array([side.last for side in sides], dtype=np.int64),
-        reach,
-        sigma,
-        turns,
-        retreats,
+        ring_px, centres, directions, firsts, lasts, reach, sigma, turns, retreats
     )
-    drop = np.zeros(n, dtype=bool)
-    corners: dict[int, FloatArray] = {}  # ring index the corner takes the place of -> corner
-    for j in np.flatnonzero(ok):
-        gap = np.arange(starts[j], stops[j]) % n
-        if drop[gap].any():
-            continue
-        drop[gap] = True
-        corners[int(gap[0])] = found[j]
-    if not corners:
+    if not ok.any():
         return given
+    # the rounded stretches lie between consecutive sides, so they never overlap
+    drop = np.zeros(n, dtype=bool)
+    for j in np.flatnonzero(ok):
+        drop[np.arange(starts[j], stops[j]) % n] = True
     keep = ~drop
     before = np.cumsum(keep) - keep  # kept points ahead of each ring index
-    at = sorted(corners)
-    restored: FloatArray = np.insert(ring_px[keep], before[at], np.array([corners[i] for i in at]), axis=0)
+    at = starts[ok] % n  # where each corner takes the place of its stretch
+    order = np.argsort(at)
+    restored: FloatArray = np.insert(ring_px[keep], before[at[order]], found[ok][order], axis=0)
     return restored
