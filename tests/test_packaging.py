@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -54,11 +55,16 @@ def test_default_command_is_the_service_and_it_serves(tmp_path: Path) -> None:
     assert [*entry, *cmd] == ["cagenet", "serve"]
     store = tmp_path / "model_store"
     shutil.copytree(ROOT / "model_store", store)
+    import app.core  # noqa: F401  (sets NUMBA_CACHE_DIR for this process)
+
     env = {
         "PATH": f"{Path(sys.executable).parent}:/usr/bin:/bin",
         "HOME": str(tmp_path),
         "CAGENET_STORE": str(store),
         "CAGENET_RESULTS_DIR": str(tmp_path / "results"),
+        # as the image sets it (its build compiled the kernels into it): an empty cache would have the
+        # server compile every kernel again, 35 s of this test
+        "NUMBA_CACHE_DIR": os.environ["NUMBA_CACHE_DIR"],
     }
     out = subprocess.run(
         [sys.executable, str(ROOT / "docker" / "serve_smoke.py")],
