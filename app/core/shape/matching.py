@@ -267,7 +267,7 @@ _BOUND_MIN_WIDTH = 3
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _cyclic_dp(C: FloatArray, skip: float, prune: bool = True) -> tuple[int, float]:
+def _cyclic_dp(C: FloatArray, skip: float, prune: bool = True, ceiling: float = np.inf) -> tuple[int, float]:
     """Best start shift of b for the order-preserving matching, exact over all m shifts.
 
     Maes' divide and conquer (Maes 1990, for the cyclic string edit distance): optimal paths of
@@ -277,6 +277,12 @@ def _cyclic_dp(C: FloatArray, skip: float, prune: bool = True) -> tuple[int, flo
     the best shift are not split: on MPEG-7 pairs 12 shifts of 100 are computed instead of all of
     them. The tree of splits, and so every shift's band and cost, is Maes' own; ties go to the
     lowest shift either way.
+
+    ``ceiling`` (with ``prune``): the caller only needs the best shift if it costs less than this
+    (another orientation already reached it). Regions are then pruned against the lower of the
+    ceiling and the best so far, and the whole range is bounded before it is first split. The answer
+    is exact whenever its cost is below the ceiling; otherwise it is the best shift computed, and
+    every shift costs at least about the ceiling (within the pruning margin).
     """
     n, m = C.shape
     Cd = np.empty((n, 2 * m))
@@ -313,7 +319,8 @@ def _cyclic_dp(C: FloatArray, skip: float, prune: bool = True) -> tuple[int, flo
         lo, hi, bound = los[k], his[k], bounds[k]
         count -= 1
         los[k], his[k], bounds[k] = los[count], his[count], bounds[count]
-        if bound > best + _PRUNE_MARGIN * (1.0 + abs(best)):
+        target = best if best < ceiling else ceiling
+        if bound > target + _PRUNE_MARGIN * (1.0 + abs(target)):
             break  # the cheapest bound left: no other region can hold the best shift either
         for q in range(n + 1):
             L[q] = pmin[lo, q]
@@ -390,11 +397,15 @@ def _assign_hungarian(C: FloatArray, settings: ShapeContextSettings) -> IntArray
     return np.stack([rows[keep], cols[keep]], axis=1).astype(np.int64)
 
 
-def _assign_dp(C: FloatArray, settings: ShapeContextSettings) -> IntArray:
+def _assign_dp(C: FloatArray, settings: ShapeContextSettings, ceiling: float = math.inf) -> IntArray | None:
+    """The order-preserving correspondences; None when they would cost more than ``ceiling`` (then
+    by more than the pruning margin: such an assignment cannot tie what set the ceiling)."""
     # a skipped point costs half the outlier cost, so that leaving one point of each shape out
     # costs outlier_cost, as with the Hungarian dummies
     skip = 0.5 * settings.outlier_cost
-    shift, _ = _cyclic_dp(C, skip)
+    shift, cost = _cyclic_dp(C, skip, True, ceiling)
+    if cost > ceiling + _PRUNE_MARGIN * (1.0 + abs(ceiling)):
+        return None
     return _dp_pairs(C, int(shift), skip)
 
 
@@ -509,6 +520,27 @@ def _evaluate(
 _IDENTITY_AFFINE = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
 
+def _dp_ceiling(
+    a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettings, is_warped: bool, d_p: float
+) -> float:
+    """The order-preserving DP's cost above which a state's d_p would exceed ``d_p`` (inf: no such
+    cost). The DP charges matched costs plus skip = outlier_cost / 2 per point left on either side,
+    which with equal point counts is n sc_cost: d_p is then sc_weight cost / n plus the bending term,
+    as long as the DP runs on the chi-square costs alone and no appearance term enters."""
+    tangent_costs = settings.tangent_weight > 0.0 and (is_warped or not settings.rotation_invariant)
+    if (
+        settings.matching != "dp"
+        or settings.sc_cost != "assignment"
+        or settings.sc_weight <= 0.0
+        or settings.appearance_weight != 0.0
+        or tangent_costs
+        or a.n_points != b.n_points
+        or not math.isfinite(d_p)
+    ):
+        return math.inf
+    return d_p * a.n_points / settings.sc_weight
+
+
 def _step(
     a: ShapeDescriptor,
     b: ShapeDescriptor,
@@ -519,19 +551,29 @@ def _step(
     is_warped: bool,
     bending: float,
     affine: FloatArray,
-) -> _State:
-    """Costs of a's current (warped) histograms against b's, correspondences, and their d_p."""
+    worst: float = math.inf,
+) -> _State | None:
+    """Costs of a's current (warped) histograms against b's, correspondences, and their d_p; None
+    when that d_p is certain to exceed ``worst`` (the caller would discard the state)."""
     C_sc = chi2_costs(hist, b.histograms)
     C = C_sc
     if settings.tangent_weight > 0.0 and (is_warped or not settings.rotation_invariant):
         beta = settings.tangent_weight
         C = (1.0 - beta) * C_sc + beta * _tangent_costs(tangents, b.tangents)
-    pairs = _assign_hungarian(C, settings) if settings.matching == "hungarian" else _assign_dp(C, settings)
+    if settings.matching == "hungarian":
+        pairs: IntArray | None = _assign_hungarian(C, settings)
+    else:
+        ceiling = _dp_ceiling(a, b, settings, is_warped, worst - settings.bending_weight * bending)
+        pairs = _assign_dp(C, settings, ceiling)
+    if pairs is None:
+        return None
     return _evaluate(a, b, settings, C_sc, pairs, tangents, warped, is_warped, bending, affine)
 
 
-def _first(a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettings) -> _State:
-    return _step(a, b, settings, a.histograms, a.tangents, a.points, False, 0.0, _IDENTITY_AFFINE)
+def _first(
+    a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettings, worst: float = math.inf
+) -> _State | None:
+    return _step(a, b, settings, a.histograms, a.tangents, a.points, False, 0.0, _IDENTITY_AFFINE, worst)
 
 
 def _refine(a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettings, best: _State) -> _State:
@@ -552,10 +594,10 @@ def _refine(a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettin
             break
         tangents = tangent_angles(warped)
         hist = histograms(warped, tangents, settings)
-        state = _step(a, b, settings, hist, tangents, warped, True, float(bending), affine)
+        state = _step(a, b, settings, hist, tangents, warped, True, float(bending), affine, best.distance)
         # a re-estimation that makes d_p worse is undone: the correspondences it came from were
         # ambiguous (a symmetric shape) or wrong, and iterating from them would not recover
-        if state.distance > best.distance:
+        if state is None or state.distance > best.distance:
             break
         best = state
     return best
@@ -623,13 +665,16 @@ def match(
     """
     settings = ShapeContextSettings() if settings is None else settings
     _check_pair(a, b, settings)
+    plain = _first(a, b, settings)
+    assert plain is not None  # no ceiling, so a state
     if not settings.mirror:
-        return _finish(a, b, settings, _refine(a, b, settings, _first(a, b, settings)))
+        return _finish(a, b, settings, _refine(a, b, settings, plain))
     # Only the orientation with the lower unwarped d_p is refined: on 490 MPEG-7 shapes this gave
-    # the bull's-eye of refining both (89.57 vs 89.59 %) at 30 % less time.
+    # the bull's-eye of refining both (89.57 vs 89.59 %) at 30 % less time. The reflection's
+    # assignment stops as soon as it cannot beat the plain one's d_p.
     a_flip = mirrored(a, settings) if a_mirrored is None else a_mirrored
-    plain, flip = _first(a, b, settings), _first(a_flip, b, settings)
-    if plain.distance <= flip.distance:
+    flip = _first(a_flip, b, settings, plain.distance)
+    if flip is None or plain.distance <= flip.distance:
         return _finish(a, b, settings, _refine(a, b, settings, plain))
     return _unflip(_finish(a_flip, b, settings, _refine(a_flip, b, settings, flip)), a.n_points)
 

@@ -153,6 +153,25 @@ def test_cyclic_dp_finds_the_cheapest_shift_of_all(C: np.ndarray, skip: float) -
     assert costs[shift] == pytest.approx(costs.min(), abs=1e-12)
 
 
+@settings(max_examples=150, deadline=None)
+@given(
+    C=cost_matrices,
+    skip=st.sampled_from([0.05, 0.125, 1.0 / 3.0]),
+    where=st.sampled_from([-0.2, -1e-3, 0.0, 1e-12, 1e-3, 0.2, math.inf]),
+)
+def test_a_ceiling_changes_nothing_below_it_and_only_says_more_above(
+    C: np.ndarray, skip: float, where: float
+) -> None:
+    exact = _cyclic_dp(C, skip, True)
+    ceiling = exact[1] * (1.0 + where)
+    shift, cost = _cyclic_dp(C, skip, True, ceiling)
+    if cost <= ceiling + 1e-9 * (1.0 + abs(ceiling)):  # the caller takes this as the answer
+        assert (shift, cost) == exact
+    else:  # the caller takes it as "costs more than the ceiling"
+        assert exact[1] > ceiling
+        assert where < 0.0
+
+
 def test_pruned_cyclic_dp_on_real_shape_costs() -> None:
     outlines = [shapes.l_shape(), shapes.square(30.0), shapes.ellipse(40.0, 15.0)]
     outlines += [rotate(shapes.regular_polygon(5, 20.0), 0.3), shapes.regular_polygon(12, 9.0)]
