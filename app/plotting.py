@@ -25,8 +25,11 @@ _PIN_COLOURS = ("#d62728", "#2ca02c", "#d62728", "#2ca02c")  # x-pair red, y-pai
 
 
 def _figure(result: CagingResult, pins: list[PinConfiguration], title: str) -> Figure:
-    # the object-oriented API, not pyplot: no global figure state, safe to call from server threads
-    fig = Figure(figsize=(12, 5.2), layout="tight")
+    # the object-oriented API, not pyplot: no global figure state, safe to call from server threads.
+    # Fixed margins rather than a layout engine: "tight" draws the figure once more to measure its
+    # text, 40 % of the picture's time (400 ms), for margins this fixed layout does not need
+    fig = Figure(figsize=(12, 5.2))
+    fig.subplots_adjust(left=0.065, right=0.975, bottom=0.105, top=0.865, wspace=0.2)
     ax_g, ax_o = fig.subplots(1, 2, width_ratios=[1.35, 1])
     grid = result.grid
     basin, section = result.primary, result.section
