@@ -280,9 +280,8 @@ def _cyclic_dp(C: FloatArray, skip: float, prune: bool = True, ceiling: float = 
 
     ``ceiling`` (with ``prune``): the caller only needs the best shift if it costs less than this
     (another orientation already reached it). Regions are then pruned against the lower of the
-    ceiling and the best so far, and the whole range is bounded before it is first split. The answer
-    is exact whenever its cost is below the ceiling; otherwise it is the best shift computed, and
-    every shift costs at least about the ceiling (within the pruning margin).
+    ceiling and the best so far. The answer is exact whenever its cost is within the pruning margin
+    of the ceiling or below; above that, every shift costs more than the ceiling.
     """
     n, m = C.shape
     Cd = np.empty((n, 2 * m))

@@ -182,3 +182,21 @@ def test_a_supplied_mirror_image_gives_the_same_match(a, b) -> None:
     supplied = match(da, db, s, a_mirrored=mirrored(da, s))
     assert supplied.distance == plain.distance and supplied.mirrored == plain.mirrored
     assert np.array_equal(supplied.pairs, plain.pairs)
+
+
+@settings(max_examples=40, deadline=None)
+@given(a=random_contours, b=random_contours)
+def test_the_assignment_ceiling_changes_no_match(a, b) -> None:
+    """The reflection's and the warp's assignments stop once they cannot beat the d_p they must beat;
+    the match is the one computed without that ceiling, to the bit."""
+    from app.core.shape import matching
+
+    da, db = describe(a), describe(b)
+    fast = match(da, db)
+    with pytest.MonkeyPatch.context() as patched:
+        patched.setattr(matching, "_dp_ceiling", lambda *args: math.inf)
+        full = match(da, db)
+    assert fast.distance == full.distance
+    assert fast.mirrored == full.mirrored
+    np.testing.assert_array_equal(fast.pairs, full.pairs)
+    np.testing.assert_array_equal(fast.warped, full.warped)
