@@ -520,13 +520,13 @@ _IDENTITY_AFFINE = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
 
 def _dp_ceiling(
-    a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettings, is_warped: bool, d_p: float
+    a: ShapeDescriptor, b: ShapeDescriptor, settings: ShapeContextSettings, tangent_costs: bool, d_p: float
 ) -> float:
     """The order-preserving DP's cost above which a state's d_p would exceed ``d_p`` (inf: no such
     cost). The DP charges matched costs plus skip = outlier_cost / 2 per point left on either side,
     which with equal point counts is n sc_cost: d_p is then sc_weight cost / n plus the bending term,
-    as long as the DP runs on the chi-square costs alone and no appearance term enters."""
-    tangent_costs = settings.tangent_weight > 0.0 and (is_warped or not settings.rotation_invariant)
+    as long as the DP runs on the chi-square costs alone (no ``tangent_costs`` mixed in) and no
+    appearance term enters."""
     if (
         settings.matching != "dp"
         or settings.sc_cost != "assignment"
@@ -556,13 +556,14 @@ def _step(
     when that d_p is certain to exceed ``worst`` (the caller would discard the state)."""
     C_sc = chi2_costs(hist, b.histograms)
     C = C_sc
-    if settings.tangent_weight > 0.0 and (is_warped or not settings.rotation_invariant):
+    tangent_costs = settings.tangent_weight > 0.0 and (is_warped or not settings.rotation_invariant)
+    if tangent_costs:
         beta = settings.tangent_weight
         C = (1.0 - beta) * C_sc + beta * _tangent_costs(tangents, b.tangents)
     if settings.matching == "hungarian":
         pairs: IntArray | None = _assign_hungarian(C, settings)
     else:
-        ceiling = _dp_ceiling(a, b, settings, is_warped, worst - settings.bending_weight * bending)
+        ceiling = _dp_ceiling(a, b, settings, tangent_costs, worst - settings.bending_weight * bending)
         pairs = _assign_dp(C, settings, ceiling)
     if pairs is None:
         return None
