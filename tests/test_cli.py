@@ -239,7 +239,10 @@ def test_serve_passes_its_settings_and_a_bounded_malloc_to_the_workers(
     # serve writes these for its workers: recorded now, so the test leaves the environment as it found it
     written = ("MALLOC_ARENA_MAX", "MALLOC_MMAP_THRESHOLD_", "CAGENET_MATCH_THREADS", *THREAD_VARIABLES)
     for variable in (*written, "CAGENET_STORE", "CAGENET_WORKERS", "CAGENET_PORT", "CAGENET_HOST"):
-        monkeypatch.delenv(variable, raising=False)
+        # set first: monkeypatch records nothing for deleting a variable that is absent, and would then
+        # leave what serve writes in the environment of every later test
+        monkeypatch.setenv(variable, "")
+        monkeypatch.delenv(variable)
     monkeypatch.setattr(uvicorn, "run", lambda app, **kw: seen.update(kw, app=app, how="run"))
     # several workers run under serve's own supervisor (it closes the socket when they stop)
     monkeypatch.setattr(serve, "_supervise", lambda config: seen.update(config=config, how="supervise"))
