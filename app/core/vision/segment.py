@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 from functools import lru_cache, partial
@@ -49,6 +50,7 @@ LARGE_FRACTION = 0.15
 DETECTION_BLUR_PX = 1.0
 WORKING_SIDE_PX = 400
 EDGE_BLUR_PX = 0.6
+CLEAN_KERNEL_PX = 3  # the opening and closing of the detected foreground (working px)
 
 
 class Polarity(Enum):
@@ -77,7 +79,10 @@ class Segmentation:
 def _lab(rgb: NDArray[np.uint8]) -> FloatImage:
     import cv2
 
-    lab: FloatImage = cv2.cvtColor(rgb.astype(np.float32) / 255.0, cv2.COLOR_RGB2Lab)
+    # one pass to float: ``rgb.astype(np.float32) / 255.0`` makes a temporary the size of the result,
+    # and freeing it can hand its pages back to the system only to fault them in again on the next
+    # call (0.9 against 0.05 ms on a 320 x 240 image); the values are the same to the bit
+    lab: FloatImage = cv2.cvtColor(np.divide(rgb, np.float32(255.0), dtype=np.float32), cv2.COLOR_RGB2Lab)
     return lab
 
 
@@ -152,34 +157,119 @@ def _distance_kernel(
     return out
 
 
+FIT_SAMPLES = 1200  # about this many pixels, evenly spaced in scan order, enter a background fit
+
+
 def _fit_surface(lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp]) -> _Surface:
     """Fit the colour at pixels (vv, uu), iteratively dropping outliers (tape, edges, objects)."""
     h, w = lab.shape[:2]
-    step = max(1, len(uu) // 1200)
-    uu, vv = uu[::step], vv[::step]
-    un = uu / max(w - 1, 1) * 2 - 1
-    vn = vv / max(h - 1, 1) * 2 - 1
-    A = _design(un.astype(np.float64), vn.astype(np.float64))
-    samples = lab[vv, uu].astype(np.float64)
+    step = max(1, len(uu) // FIT_SAMPLES)
+    coef, sigma = _fit_kernel(
+        np.ascontiguousarray(lab, dtype=np.float32),
+        np.ascontiguousarray(vv[::step], dtype=np.intp),
+        np.ascontiguousarray(uu[::step], dtype=np.intp),
+        h,
+        w,
+    )
+    return _Surface(coef, sigma)
+
+
+def _fit_surface_where(lab: FloatImage, where: BoolArray) -> _Surface:
+    """``_fit_surface`` at the pixels of a mask: the same samples as ``np.nonzero(where)``, thinned
+    alike, without listing every pixel first (np.nonzero took longer than the fit)."""
+    vv, uu = _thinned_nonzero(np.ascontiguousarray(where), int(np.count_nonzero(where)), FIT_SAMPLES)
+    h, w = lab.shape[:2]
+    coef, sigma = _fit_kernel(np.ascontiguousarray(lab, dtype=np.float32), vv, uu, h, w)
+    return _Surface(coef, sigma)
+
+
+@njit(cache=True, nogil=True)
+def _thinned_nonzero(
+    where: BoolArray, count: int, target: int
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:  # pragma: no cover - compiled
+    step = max(1, count // target)
+    n = (count + step - 1) // step
+    vv = np.empty(n, dtype=np.intp)
+    uu = np.empty(n, dtype=np.intp)
+    seen = 0
+    taken = 0
+    for i in range(where.shape[0]):
+        for j in range(where.shape[1]):
+            if where[i, j]:
+                if seen % step == 0:
+                    vv[taken] = i
+                    uu[taken] = j
+                    taken += 1
+                seen += 1
+    return vv, uu
+
+
+@njit(cache=True, nogil=True)
+def _median32(values: NDArray[np.float32]) -> float:  # pragma: no cover - compiled
+    ordered = np.sort(values)
+    n = len(ordered)
+    if n % 2:
+        return float(ordered[n // 2])
+    return float((ordered[n // 2 - 1] + ordered[n // 2]) / np.float32(2.0))
+
+
+@njit(cache=True, nogil=True)
+def _weighted_rows(delta: NDArray[np.float64]) -> NDArray[np.float32]:  # pragma: no cover - compiled
+    # _weighted's float32 arithmetic, row by row
+    out = np.empty(delta.shape[0], dtype=np.float32)
+    lw = np.float32(LUMINANCE_WEIGHT)
+    for k in range(delta.shape[0]):
+        dl, da, db = np.float32(delta[k, 0]), np.float32(delta[k, 1]), np.float32(delta[k, 2])
+        out[k] = np.sqrt(lw * dl * dl + da * da + db * db)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _fit_kernel(
+    lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp], h: int, w: int
+) -> tuple[NDArray[np.float64], float]:  # pragma: no cover - compiled
+    # compiled: as numpy calls on ~1,200 samples this was about 0.6-0.9 ms a fit, nearly all of it call
+    # overhead, and segment fits twice when the object lies on a board
+    n = len(uu)
+    A = np.empty((n, 6))
+    samples = np.empty((n, 3))
+    for k in range(n):
+        un = uu[k] / max(w - 1, 1) * 2 - 1
+        vn = vv[k] / max(h - 1, 1) * 2 - 1
+        A[k, 0], A[k, 1], A[k, 2], A[k, 3], A[k, 4], A[k, 5] = 1.0, un, vn, un * un, un * vn, vn * vn
+        for c in range(3):
+            samples[k, c] = lab[vv[k], uu[k], c]
     # start from the half of the samples nearest the median colour: the fit then locks onto the dominant
     # surface even when an object or a second surface covers much of the band
-    spread = _weighted((samples - np.median(samples, axis=0)).astype(np.float32))
-    keep = spread <= np.median(spread)
-    coef: NDArray[np.float64] = np.zeros((6, 3))
+    centre = np.empty(3)
+    for c in range(3):
+        centre[c] = np.median(samples[:, c])
+    spread = _weighted_rows(samples - centre)
+    keep = spread <= _median32(spread)
+    coef = np.zeros((6, 3))
     sigma = 1.0
     for _ in range(3):
-        Ak = A[keep]
-        # normal equations: 6 x 6, far cheaper than a general least-squares call on thousands of rows
-        coef = np.asarray(np.linalg.solve(Ak.T @ Ak + 1e-9 * np.eye(6), Ak.T @ samples[keep]), np.float64)
-        residual = _weighted((samples - A @ coef).astype(np.float32))
+        # normal equations: 6 x 6, far cheaper than a general least-squares solve on thousands of rows
+        normal = 1e-9 * np.eye(6)
+        rhs = np.zeros((6, 3))
+        for k in range(n):
+            if not keep[k]:
+                continue
+            for a in range(6):
+                for b in range(6):
+                    normal[a, b] += A[k, a] * A[k, b]
+                for c in range(3):
+                    rhs[a, c] += A[k, a] * samples[k, c]
+        coef = np.asarray(np.linalg.solve(normal, rhs), dtype=np.float64)
+        residual = _weighted_rows(samples - A @ coef)
         # a robust scale of the residual norm: for Gaussian noise it is about 2.3 per-channel sigmas
         # (the median of a 3-channel norm is 1.54 sigma); the true per-channel value was tried and
         # measured no better (docs/method.md), so the thresholds below keep this scale
-        sigma = max(1.4826 * float(np.median(residual[keep])), 0.5)
+        sigma = max(1.4826 * _median32(residual[keep]), 0.5)
         keep = residual <= 3.0 * sigma + 1.0
         if keep.sum() < 12:
             keep[:] = True
-    return _Surface(coef, sigma)
+    return coef, sigma
 
 
 @lru_cache(maxsize=16)
@@ -196,26 +286,92 @@ def _border_pixels(h: int, w: int) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     return vv, uu
 
 
-def _otsu(values: FloatImage) -> float:
-    import cv2
+def _percentile_near_top(sample: FloatImage, q: float) -> float:
+    """``np.percentile(sample, q)`` (its default, linear method), to the bit, for q near 100: it reads
+    only the values near the top instead of partitioning them all (0.02 against 0.3 ms on 76,800).
 
+    The percentile interpolates between the order statistics ``lo = floor(v)`` and ``lo + 1``, with
+    ``v = (n - 1) q / 100``. Those two are found among the values at or above a level that a strided
+    subsample puts just below them; ``np.quantile`` of the pair at ``v - lo`` is then numpy's own
+    interpolation with the same weight."""
+    flat = np.ravel(sample)
+    n = flat.size
+    virtual = (n - 1) * (q / 100)
+    lo = int(np.floor(virtual))
+    hi = min(lo + 1, n - 1)
+    above = n - lo  # how many values rank at or above the lower order statistic
+    stride = 16
+    sub = flat[::stride]
+    rank = min(sub.size, above // stride + 8)
+    if rank < sub.size:
+        level = np.partition(sub, sub.size - rank)[sub.size - rank]
+        top = flat[flat >= level]
+        if top.size >= above:
+            top.sort()
+            pair = top[[top.size - above, top.size - above + (hi - lo)]]
+            return float(np.quantile(pair, virtual - lo))
+    ordered = np.partition(flat, [lo, hi])
+    return float(np.quantile(ordered[[lo, hi]], virtual - lo))
+
+
+def _otsu(values: FloatImage) -> float:
+    """Otsu's threshold of ``values`` (>= 0), over 256 levels up to their 99.9th percentile: the level
+    ``cv2.threshold(..., THRESH_OTSU)`` picks on them scaled to 8 bits, without the 8-bit image."""
     sample = values.ravel()[:: max(1, values.size // 50_000)]
-    top = float(np.percentile(sample, 99.9))
+    top = _percentile_near_top(sample, 99.9)
     if top <= 0:
         return 0.0
-    scaled = np.clip(values * (255.0 / top), 0, 255).astype(np.uint8)
-    level, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    level = _otsu_level(np.ascontiguousarray(values, dtype=np.float32).ravel(), np.float32(255.0 / top))
     return float(level) / 255.0 * top
+
+
+@njit(cache=True, nogil=True)
+def _otsu_level(values: NDArray[np.float32], scale: np.float32) -> int:  # pragma: no cover - compiled
+    # the histogram of clip(values * scale, 0, 255) truncated to integers, and OpenCV's Otsu search over
+    # it (imgproc/src/thresh.cpp, getThreshVal_Otsu), in its order of operations so that the level is
+    # the same: the scaled image and cv2's pass over it were two thirds of a threshold's time
+    hist = np.zeros(256, dtype=np.int64)
+    for k in range(values.size):
+        x = values[k] * scale
+        if x < 0:
+            x = np.float32(0.0)
+        elif x > 255:
+            x = np.float32(255.0)
+        hist[int(x)] += 1
+    weight = 1.0 / values.size
+    mu = 0.0
+    for i in range(256):
+        mu += i * float(hist[i])
+    mu *= weight
+    mu1 = 0.0
+    q1 = 0.0
+    max_sigma = 0.0
+    max_val = 0
+    eps = 1.1920928955078125e-07  # FLT_EPSILON
+    for i in range(256):
+        p_i = hist[i] * weight
+        mu1 *= q1
+        q1 += p_i
+        q2 = 1.0 - q1
+        if min(q1, q2) < eps or max(q1, q2) > 1.0 - eps:
+            continue
+        mu1 = (mu1 + i * p_i) / q1
+        mu2 = (mu - q1 * mu1) / q2
+        sigma = q1 * q2 * (mu1 - mu2) * (mu1 - mu2)
+        if sigma > max_sigma:
+            max_sigma = sigma
+            max_val = i
+    return max_val
 
 
 def _fill_holes(mask: BoolArray) -> BoolArray:
     import cv2
 
-    padded = np.pad(mask.astype(np.uint8), 1)
-    outside = padded.copy()
-    flood = np.zeros((padded.shape[0] + 2, padded.shape[1] + 2), dtype=np.uint8)
-    cv2.floodFill(outside, flood, (0, 0), 2)
-    filled: BoolArray = (outside != 2)[1:-1, 1:-1]
+    # a background frame around the mask joins everything outside the object into one region
+    bits = np.asarray(mask, dtype=bool).view(np.uint8)
+    outside = cv2.copyMakeBorder(bits, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    cv2.floodFill(outside, None, (0, 0), 2)
+    filled: BoolArray = outside[1:-1, 1:-1] != 2
     return filled
 
 
@@ -233,22 +389,48 @@ class _Component:
     touches_border: bool
 
 
+@njit(cache=True, nogil=True)
+def _component_stats(labels: NDArray[np.int32], count: int) -> NDArray[np.int64]:  # pragma: no cover
+    # areas and boxes in one pass over the labels: cv2.connectedComponentsWithStats computes them about
+    # five times as slowly as its labels alone (0.35 against 0.07 ms on a 320 x 240 working image, one
+    # thread), and bincount plus ndimage.find_objects took 0.33 ms
+    stats = np.empty((count, 5), dtype=np.int64)  # x0, y0, x1, y1 (inclusive), area
+    for k in range(count):
+        stats[k, 0] = labels.shape[1]
+        stats[k, 1] = labels.shape[0]
+        stats[k, 2] = -1
+        stats[k, 3] = -1
+        stats[k, 4] = 0
+    for i in range(labels.shape[0]):
+        for j in range(labels.shape[1]):
+            k = labels[i, j]
+            if k == 0:
+                continue
+            if j < stats[k, 0]:
+                stats[k, 0] = j
+            if j > stats[k, 2]:
+                stats[k, 2] = j
+            if i < stats[k, 1]:
+                stats[k, 1] = i
+            stats[k, 3] = i
+            stats[k, 4] += 1
+    return stats
+
+
 def _components(candidate: BoolArray) -> tuple[NDArray[np.int32], list[_Component]]:
     """The 8-connected components, largest first: the labels of ``cv2.connectedComponentsWithStats``
-    and its areas and boxes, which that call computes about twice as slowly (0.46 against 0.29 ms on
-    a 320 x 240 working image, one thread) as the labels alone plus a count and ``find_objects``."""
+    with its areas and boxes."""
     import cv2
-    from scipy import ndimage
 
     h, w = candidate.shape
-    count, labels = cv2.connectedComponents(candidate.astype(np.uint8), connectivity=8)
-    areas = np.bincount(labels.ravel(), minlength=count)
+    count, labels = cv2.connectedComponents(np.asarray(candidate, dtype=bool).view(np.uint8), connectivity=8)
+    stats = _component_stats(labels, count)
     comps = []
-    for k, box in enumerate(ndimage.find_objects(labels, max_label=count - 1), start=1):
-        rows, cols = box
-        x, y, cw, ch = cols.start, rows.start, cols.stop - cols.start, rows.stop - rows.start
-        touches = x == 0 or y == 0 or x + cw == w or y + ch == h
-        comps.append(_Component(k, int(areas[k]), (x, y, cw, ch), touches))
+    for k in range(1, count):
+        x, y, x1, y1, area = (int(v) for v in stats[k])
+        cw, ch = x1 - x + 1, y1 - y + 1
+        touches = x == 0 or y == 0 or x1 == w - 1 or y1 == h - 1
+        comps.append(_Component(k, area, (x, y, cw, ch), touches))
     comps.sort(key=lambda c: -c.area)
     return labels, comps
 
@@ -261,6 +443,7 @@ class _Pick:
     obj: BoolArray | None
     surface: BoolArray | None
     error: SegmentationError | None = None
+    surface_filled: BoolArray | None = None  # the surface with its holes (objects, markers) filled
 
 
 def _pick(
@@ -288,19 +471,21 @@ def _pick(
         else set()
     )
     surface: BoolArray | None = None
+    surface_filled: BoolArray | None = None
     objects: list[_Component] = []
     for c in comps:
         if c.area < noise or c.label in ignored:
             continue
         if c.touches_border and c.bbox[2] * c.bbox[3] > SURFACE_FRACTION * h * w:
             region = labels == c.label
-            if _fill_holes(region).sum() > SURFACE_FRACTION * h * w:
+            filled = _fill_holes(region)
+            if filled.sum() > SURFACE_FRACTION * h * w:
                 if surface is None:
-                    surface = region
+                    surface, surface_filled = region, filled
                 continue
         objects.append(c)
     if not objects:
-        return _Pick(None, surface)
+        return _Pick(None, surface, surface_filled=surface_filled)
 
     def full_px(b: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
         return b[0] * scale + offset[0], b[1] * scale + offset[1], b[2] * scale, b[3] * scale
@@ -312,7 +497,8 @@ def _pick(
         return _Pick(
             None,
             surface,
-            SeveralObjectsError(
+            surface_filled=surface_filled,
+            error=SeveralObjectsError(
                 f"{len(boxes)} comparable objects in the {where} (bounding boxes x, y, w, h px: "
                 + ", ".join(str(b) for b in boxes)
                 + "): give a region of interest around one",
@@ -323,7 +509,8 @@ def _pick(
         return _Pick(
             None,
             surface,
-            ObjectCutError(
+            surface_filled=surface_filled,
+            error=ObjectCutError(
                 f"the object touches the {where} border (bounding box {full_px(main.bbox)} px): its "
                 "outline is incomplete; move the camera or widen the region of interest"
             ),
@@ -334,12 +521,13 @@ def _pick(
         return _Pick(
             None,
             surface,
-            ObjectTooSmallError(
+            surface_filled=surface_filled,
+            error=ObjectTooSmallError(
                 f"the object covers {area} px ({cw} x {ch}), fewer than {min_object_px} px or "
                 f"{MIN_OBJECT_SIDE_PX} px across: too small for a trustworthy contour; move the camera closer"
             ),
         )
-    return _Pick(_fill_holes(labels == main.label), surface)
+    return _Pick(_fill_holes(labels == main.label), surface, surface_filled=surface_filled)
 
 
 def select_object(
@@ -417,6 +605,35 @@ def _clean(raw: BoolArray, k: int) -> BoolArray:
     opened = cv2.morphologyEx(raw.astype(np.uint8), cv2.MORPH_OPEN, kernel)
     closed: BoolArray = cv2.morphologyEx(opened, cv2.MORPH_CLOSE, kernel) > 0
     return closed
+
+
+def _search_surface(
+    lab: FloatImage,
+    surface: BoolArray,
+    board: BoolArray,
+    polarity: Polarity,
+    pick_in: Callable[..., _Pick],
+    fallback: tuple[_Surface, float],
+) -> tuple[_Pick, _Surface, float]:
+    """Search again inside a support surface (``board``: the surface with its holes filled), with the
+    surface's own colour as background; the pick, the surface's model and its threshold (``fallback``
+    when the surface shows too little of itself to fit)."""
+    import cv2
+
+    h, w = surface.shape
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    inner = cv2.erode(board.view(np.uint8), kernel, iterations=2) > 0
+    own = surface & inner
+    if own.sum() < 12:
+        return _Pick(None, None), *fallback
+    model = _fit_surface_where(lab, own)
+    dist = model.distance(lab, polarity, h, w)
+    level = max(_otsu(dist[inner]), 4.0 * model.sigma, 2.0)
+    edge_of_board = cv2.dilate((~inner).view(np.uint8), kernel) > 0
+    found = pick_in(
+        _clean((dist > level) & inner, CLEAN_KERNEL_PX), where="support surface", ignore=edge_of_board
+    )
+    return found, model, level
 
 
 def segment(
@@ -500,35 +717,23 @@ def segment(
         model = _fit_surface(lab_s, *_border_pixels(hs, ws))
         dist_s = model.distance(lab_s, polarity, hs, ws)
         threshold = max(_otsu(dist_s), 4.0 * model.sigma, 2.0)
-        k = 3
         pick_in = partial(
             _pick, min_object_px=min_object_px, comparable_ratio=comparable_ratio, offset=(x, y), scale=f
         )
-        first = pick_in(_clean(dist_s > threshold, k), where=where)
-
-        def on_surface(surface: BoolArray) -> tuple[_Pick, _Surface, float]:
-            """Search again inside a support surface, with the surface's own colour as background."""
-            board = _fill_holes(surface)
-            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-            inner = cv2.erode(board.astype(np.uint8), kernel, iterations=2) > 0
-            own = surface & inner
-            if own.sum() < 12:
-                return _Pick(None, None), model, threshold
-            board_model = _fit_surface(lab_s, *np.nonzero(own))
-            dist = board_model.distance(lab_s, polarity, hs, ws)
-            level = max(_otsu(dist[inner]), 4.0 * board_model.sigma, 2.0)
-            edge_of_board = cv2.dilate((~inner).astype(np.uint8), kernel) > 0
-            found = pick_in(_clean((dist > level) & inner, k), where="support surface", ignore=edge_of_board)
-            return found, board_model, level
+        first = pick_in(_clean(dist_s > threshold, CLEAN_KERNEL_PX), where=where)
 
         pick, method = first, "colour distance"
         # an object lies on its support: a board the border model sees as foreground is searched first,
         # and so is a found "object" too large to be one (a board that does not reach the border)
         boards = [
-            b for b in (first.surface, first.obj) if b is not None and b.sum() > LARGE_FRACTION * hs * ws
+            (b, filled)
+            for b, filled in ((first.surface, first.surface_filled), (first.obj, first.obj))
+            if b is not None and filled is not None and b.sum() > LARGE_FRACTION * hs * ws
         ]
-        for board in boards:
-            inner_pick, inner_model, inner_level = on_surface(board)
+        for board, filled in boards:
+            inner_pick, inner_model, inner_level = _search_surface(
+                lab_s, board, filled, polarity, pick_in, (model, threshold)
+            )
             if inner_pick.obj is not None or (inner_pick.error is not None and board is first.surface):
                 pick, model, threshold = inner_pick, inner_model, inner_level
                 method = "colour distance on the support surface"
@@ -584,10 +789,12 @@ def segment(
             method += " + GrabCut"
             timings["grabcut"] = 1e3 * (time.perf_counter() - t1)
 
-    full = np.zeros((h, w), dtype=bool)
-    full[y : y + rh, x : x + rw] = obj
-    full_edge = np.zeros((h, w), dtype=np.float32)
-    full_edge[y : y + rh, x : x + rw] = edge
+    full, full_edge = obj, edge
+    if (rw, rh) != (w, h):
+        full = np.zeros((h, w), dtype=bool)
+        full[y : y + rh, x : x + rw] = obj
+        full_edge = np.zeros((h, w), dtype=np.float32)
+        full_edge[y : y + rh, x : x + rw] = edge
     bx, by, bw, bh = _bbox(full)
     timings["total"] = 1e3 * (time.perf_counter() - t0)
     return Segmentation(full, (bx, by, bw, bh), int(full.sum()), method, full_edge, float(level), timings)
