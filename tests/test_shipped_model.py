@@ -76,9 +76,27 @@ def test_train_rebuilds_the_shipped_version_bit_for_bit(tmp_path: Path) -> None:
                 np.testing.assert_allclose(b[key], a[key], rtol=REBUILD_RTOL, atol=REBUILD_ATOL, err_msg=key)
             else:
                 np.testing.assert_array_equal(b[key], a[key], err_msg=key)
-    assert _without_checksums(json.loads((theirs / "manifest.json").read_text())) == _without_checksums(
-        json.loads((ours / "manifest.json").read_text())
+    _assert_same_document(
+        _without_checksums(json.loads((theirs / "manifest.json").read_text())),
+        _without_checksums(json.loads((ours / "manifest.json").read_text())),
     )
+
+
+def _assert_same_document(theirs: object, ours: object, where: str = "manifest") -> None:
+    """Equal but for floats, which follow from the arrays (the objective, on an AMD EPYC, one ulp off):
+    those within REBUILD_RTOL."""
+    if isinstance(theirs, float) and isinstance(ours, float):
+        assert ours == pytest.approx(theirs, rel=REBUILD_RTOL, abs=REBUILD_ATOL), where
+    elif isinstance(theirs, dict) and isinstance(ours, dict):
+        assert sorted(theirs) == sorted(ours), where
+        for key in theirs:
+            _assert_same_document(theirs[key], ours[key], f"{where}/{key}")
+    elif isinstance(theirs, list) and isinstance(ours, list):
+        assert len(theirs) == len(ours), where
+        for i, (a, b) in enumerate(zip(theirs, ours, strict=True)):
+            _assert_same_document(a, b, f"{where}[{i}]")
+    else:
+        assert theirs == ours, where
 
 
 def _without_checksums(doc: object) -> object:

@@ -372,9 +372,14 @@ def test_dual_rounds_equal_the_numpy_steps(
     scale = np.abs(L_np).max()
     np.testing.assert_allclose(rounds.L, L_np, rtol=1e-7, atol=1e-9 * scale)
     np.testing.assert_allclose(rounds.codes, codes_np, rtol=1e-7, atol=1e-9 * np.abs(codes_np).max())
-    np.testing.assert_allclose(rounds.history, history, rtol=1e-10)
-    np.testing.assert_allclose(rounds.changes, changes, rtol=1e-6, atol=1e-12)
-    assert len(rounds.sweeps) == hp.max_iter and not rounds.converged
+    # tol 0 stops only at an exact fixed point (W unchanged to the bit), which some CPUs reach within
+    # max_iter on the small constant-design case (an AMD EPYC after 10 rounds): the rounds run must
+    # match the numpy rounds as far as they go
+    ran = len(rounds.sweeps)
+    assert ran == hp.max_iter or rounds.converged
+    assert not rounds.converged or rounds.changes[-1] == 0.0
+    np.testing.assert_allclose(rounds.history, history[: ran + 1], rtol=1e-10)
+    np.testing.assert_allclose(rounds.changes, changes[:ran], rtol=1e-6, atol=1e-12)
 
 
 def test_dual_rounds_start_anywhere() -> None:
