@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import signal
 import sys
@@ -106,11 +107,19 @@ def _exit_cleanly(signum: int, _: FrameType | None) -> None:
 
 
 def _supervise(config: Any) -> None:
-    """What ``uvicorn.run`` does with several workers, except that the listening socket closes when
-    the workers are told to stop. uvicorn's supervisor keeps its copy open until it exits: the port
-    then still accepts connections that no worker will ever take, so a client hangs (and is reset at
-    the end) instead of being refused and trying another replica."""
+    """What ``uvicorn.run`` does with several workers, with two changes.
+
+    Each worker listens on a socket of its own (``app/cli/reuseport.py``), so that connections opened
+    together spread over the workers instead of all going to whichever accepts first.
+
+    The supervisor's socket closes when the workers are told to stop. uvicorn's keeps its copy open
+    until it exits: the port then still accepts connections that no worker will ever take, so a
+    client hangs (and is reset at the end) instead of being refused and trying another replica.
+    """
+    from uvicorn.config import STARTUP_FAILURE
     from uvicorn.supervisors import Multiprocess
+
+    from app.cli.reuseport import bind_shared_port, reuseport_available
 
     class Supervisor(Multiprocess):
         def terminate_all(self) -> None:
@@ -118,7 +127,15 @@ def _supervise(config: Any) -> None:
                 sock.close()
             super().terminate_all()
 
-    Supervisor(config, sockets=[config.bind_socket()]).run()
+    if reuseport_available() and config.uds is None and config.fd is None:
+        try:
+            sock = bind_shared_port(config.host, config.port, scheme="https" if config.is_ssl else "http")
+        except OSError as error:
+            logging.getLogger("uvicorn.error").error(error)
+            sys.exit(STARTUP_FAILURE)
+    else:
+        sock = config.bind_socket()
+    Supervisor(config, sockets=[sock]).run()
 
 
 def _start_viewer(settings: Any) -> Any:
