@@ -252,7 +252,7 @@ def test_serve_passes_its_settings_and_a_bounded_malloc_to_the_workers(
     assert config.app == "app.api:create_app" and config.factory is True and config.workers == 2  # type: ignore[attr-defined]
     assert os.environ["CAGENET_STORE"] == str(store) and os.environ["CAGENET_WORKERS"] == "2"
     assert os.environ["MALLOC_ARENA_MAX"] == "2", "thread arenas would bloat each worker's RSS"
-    assert os.environ["MALLOC_MMAP_THRESHOLD_"] == str(1 << 20)
+    assert "MALLOC_MMAP_THRESHOLD_" not in os.environ, "each worker sets its own (keep_freed_heap)"
     assert os.environ["NUMBA_NUM_THREADS"] == str(thread_budget(2, available_cores()))
     seen.clear()
     assert main(["serve", "--port", "0", "--workers", "1", "--store", str(store)]) == 0

@@ -17,6 +17,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app import __version__
+from app.api.heap import keep_freed_heap
 from app.api.problems import PROBLEM_MEDIA_TYPE, Problem, install_problem_handlers
 from app.api.routes import cages, calibrations, models, objects, system, views
 from app.api.schemas import CageJsonRequest, ObjectUpload
@@ -180,6 +181,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # the collector never walks it again, so a full collection costs a few ms instead of ~100.
         gc.collect()
         gc.freeze()
+        if state.heap.enabled:  # freed memory stays for the next request; idle trims give it back
+            keep_freed_heap()
         try:
             yield
         finally:

@@ -6,6 +6,15 @@ stays resident. In one worker after a burst at concurrency 8, 66 MB of its 371 M
 memory, which ``malloc_trim(0)`` gave back at once (measured by calling it from gdb). A trim walks
 the arenas (a few ms), so it runs when the worker falls idle, in a thread of its own.
 Elsewhere than glibc (musl, macOS) there is no ``malloc_trim`` and nothing is done.
+
+Since the trims give freed memory back, a worker need not give it back on every ``free``: with the
+trimmer on, ``keep_freed_heap`` sets glibc's mmap threshold to 64 MiB and its trim threshold to
+1 GiB. glibc's defaults (a threshold that starts at 128 KiB and moves) and the 1 MiB threshold the
+service used before both hand freed blocks back at once, so the next request faults the same pages
+in again: 5,500 page faults per learned prediction and 10,400 per `both` on bench_api's image with
+1 MiB. Alternating the two policies request by request in one process, one thread: learned 39.4 ->
+31.4 ms, `both` 84.9 -> 79.2 ms (medians of 28). Two workers, `both` at concurrency 8: 96 against
+120 ms of worker CPU per answer, 18.9 against 15.9 req/s (medians of 4 rounds, alternating servers).
 """
 
 from __future__ import annotations
@@ -13,12 +22,13 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import math
+import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from functools import cache
 
-__all__ = ["HeapTrimmer", "malloc_trim"]
+__all__ = ["HeapTrimmer", "keep_freed_heap", "malloc_trim"]
 
 
 @cache
@@ -35,6 +45,43 @@ def malloc_trim() -> Callable[[int], int] | None:
     function.restype = ctypes.c_int
     trim: Callable[[int], int] = function
     return trim
+
+
+MMAP_THRESHOLD = 64 << 20  # bytes: a 9 MB g landscape or grid comes from the heap, not a fresh mapping
+TRIM_THRESHOLD = 1 << 30  # bytes of free heap top kept between trims
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's malloc.h
+
+
+@cache
+def _mallopt() -> Callable[[int, int], int] | None:
+    name = ctypes.util.find_library("c")
+    if name is None or malloc_trim() is None:  # malloc_trim tells glibc from other C libraries
+        return None
+    try:
+        function = ctypes.CDLL(name).mallopt
+    except (OSError, AttributeError):
+        return None
+    function.argtypes = [ctypes.c_int, ctypes.c_int]
+    function.restype = ctypes.c_int
+    set_option: Callable[[int, int], int] = function
+    return set_option
+
+
+def keep_freed_heap(environ: Mapping[str, str] = os.environ) -> dict[str, int]:
+    """Keep freed memory in the process between trims (glibc's mmap and trim thresholds); returns
+    the settings made. One the operator gave (``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_``,
+    read by glibc when the process started) is left as it is."""
+    mallopt = _mallopt()
+    if mallopt is None:
+        return {}
+    wanted = (
+        ("MALLOC_MMAP_THRESHOLD_", _M_MMAP_THRESHOLD, MMAP_THRESHOLD),
+        ("MALLOC_TRIM_THRESHOLD_", _M_TRIM_THRESHOLD, TRIM_THRESHOLD),
+    )
+    # mallopt returns 1 when it took the setting
+    return {
+        name: value for name, option, value in wanted if name not in environ and mallopt(option, value) == 1
+    }
 
 
 class HeapTrimmer:

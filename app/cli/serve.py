@@ -46,14 +46,8 @@ def run(args: argparse.Namespace) -> int:
     # requests leaves a worker's RSS hundreds of MB above what it uses; two arenas keep it near its
     # working set. Worker processes read it at start (the serving process itself started already).
     os.environ.setdefault("MALLOC_ARENA_MAX", "2")
-    # glibc also raises its mmap threshold each time a large block is freed (up to 32 MiB), and with it
-    # the trim threshold to twice that, so freed heap is kept: under mixed load two workers kept
-    # creeping up. A fixed 1 MiB threshold gives every block of 1 MiB or more back when freed. It costs
-    # ~10 ms on one exact caging set in an idle process (38.7 -> 49 ms: each 9 MB g landscape is a fresh
-    # mapping), nothing under load: 2 workers, `both` at concurrency 8, 15.9 and 16.4 req/s against
-    # 14.1 and 14.1 with 32 MiB, and RSS after 1,400 requests -3 and +28 MB from after 100 against
-    # -29 and +139 MB (bench_api's image, alternating runs).
-    os.environ.setdefault("MALLOC_MMAP_THRESHOLD_", str(1 << 20))
+    # The mmap and trim thresholds are set in each worker when it starts (app/api/heap.py,
+    # keep_freed_heap): freed memory stays for the next request, and the idle trims give it back.
     # The flags become the settings' variables so that every worker process reads the same ones.
     for flag, variable in (("host", "HOST"), ("port", "PORT"), ("workers", "WORKERS"), ("store", "STORE")):
         value = getattr(args, flag)

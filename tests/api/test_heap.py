@@ -130,3 +130,76 @@ def test_the_trims_are_in_the_metrics(make_client: MakeClient) -> None:
     while state.heap.trims == 0 and time.monotonic() < deadline:
         time.sleep(0.01)
     assert "cagenet_heap_trim_seconds_count 1.0" in client.get("/metrics").text
+
+
+# a fresh process that frees a 48 MB block and prints how much free memory its heap then holds
+# (glibc's mallinfo2); argv[1] says whether to call keep_freed_heap first
+_FREE_AND_LOOK = """
+import ctypes, sys
+import numpy as np
+from app.api.heap import keep_freed_heap
+applied = keep_freed_heap() if sys.argv[1] == "keep" else {}
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in
+                "arena ordblks smblks hblks hblkhd usmblks fsmblks uordblks fordblks keepcost".split()]
+mallinfo2 = ctypes.CDLL("libc.so.6").mallinfo2
+mallinfo2.restype = MallInfo2
+block = np.ones(6 << 20)
+block.sum()
+del block
+print(",".join(sorted(applied)), mallinfo2().fordblks)
+"""
+
+
+def _free_heap_after_a_large_free(mode: str, **env: str) -> tuple[str, int]:
+    import os
+    import subprocess
+    import sys
+
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")} | env
+    out = subprocess.run(
+        [sys.executable, "-c", _FREE_AND_LOOK, mode],
+        env=environment,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    return (out[0] if len(out) == 2 else ""), int(out[-1])
+
+
+glibc_only = pytest.mark.skipif(malloc_trim() is None, reason="not glibc: no mallopt thresholds to set")
+
+
+@glibc_only
+def test_a_freed_block_stays_in_the_heap_for_the_next_request() -> None:
+    """48 MB, over glibc's largest moving mmap threshold (32 MiB): by default it is a mapping of its
+    own, unmapped when freed, and the next request would fault all of it in again; kept, it stays."""
+    applied, kept = _free_heap_after_a_large_free("keep")
+    assert applied == "MALLOC_MMAP_THRESHOLD_,MALLOC_TRIM_THRESHOLD_"
+    assert kept >= 48 << 20, f"only {kept} bytes free in the heap after freeing 48 MB"
+    _, default = _free_heap_after_a_large_free("default")
+    assert default < 8 << 20, f"glibc's defaults kept {default} bytes: the test shows nothing"
+
+
+@glibc_only
+def test_thresholds_the_operator_set_are_left_alone() -> None:
+    applied, kept = _free_heap_after_a_large_free("keep", MALLOC_MMAP_THRESHOLD_=str(1 << 20))
+    assert applied == "MALLOC_TRIM_THRESHOLD_"
+    assert kept < 8 << 20, "the operator's 1 MiB threshold hands the block back"
+
+
+@pytest.mark.parametrize(("interval", "kept"), [(1.0, True), (0.0, False)])
+def test_a_worker_keeps_freed_heap_only_when_it_trims(
+    make_client: MakeClient, monkeypatch: pytest.MonkeyPatch, interval: float, kept: bool
+) -> None:
+    from app.api import app as app_module
+
+    calls: list[str] = []
+
+    def recorded() -> dict[str, int]:
+        calls.append("kept")
+        return {}
+
+    monkeypatch.setattr(app_module, "keep_freed_heap", recorded)
+    make_client(heap_trim_interval_s=interval)
+    assert calls == (["kept"] if kept else [])
