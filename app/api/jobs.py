@@ -67,7 +67,8 @@ class JobRegistry:
 
     def _publish(self, job: Job) -> None:
         if self._folder is not None:
-            replace_file(self._folder / f"{job.id}.json", json.dumps(job.document()).encode())
+            # progress for the other workers to read; a job does not outlive a restart anyway
+            replace_file(self._folder / f"{job.id}.json", json.dumps(job.document()).encode(), durable=False)
 
     def submit(self, kind: str, subject: str, work: Callable[[ProgressFn], dict[str, Any]]) -> Job:
         job = Job(uuid.uuid4().hex, kind, subject)

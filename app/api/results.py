@@ -51,7 +51,8 @@ class ResultCache:
                 self._docs.popitem(last=False)
         if self.folder is not None:
             data = json.dumps(outcome.document, allow_nan=False).encode()
-            replace_file(self.folder / f"{result_id}.json", data)
+            # a cache: lost entries are recomputed or refused as unknown, so no fsync
+            replace_file(self.folder / f"{result_id}.json", data, durable=False)
             self._puts += 1
             if self._puts % 16 == 0:
                 self._prune()

@@ -57,20 +57,29 @@ def write_new_file(path: Path, data: bytes) -> None:
         os.fsync(f.fileno())
 
 
-def replace_file(path: Path, data: bytes) -> None:
+def replace_file(path: Path, data: bytes, *, durable: bool = True) -> None:
     """Swap ``path`` for a file holding ``data``: readers see the old bytes or the new, never a mix.
+
+    ``durable``: the new bytes survive a power loss once this returns (the file and the directory
+    are fsynced). A cache that may lose its entries (recent results, job progress) passes False:
+    readers still never see a mix, and no request waits for the disk.
 
     The temporary file is a hidden sibling (``.<name without leading dots>.tmp-<random>``); one left by
     a killed process is harmless and removed by the store's next write.
     """
     tmp = path.with_name(f".{path.name.lstrip('.')}.tmp-{secrets.token_hex(8)}")
     try:
-        write_new_file(tmp, data)
+        if durable:
+            write_new_file(tmp, data)
+        else:
+            with open(tmp, "xb") as f:
+                f.write(data)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    fsync_dir(path.parent)
+    if durable:
+        fsync_dir(path.parent)
 
 
 def npy_bytes(array: np.ndarray) -> bytes:

@@ -6,6 +6,7 @@ import gc
 import uuid
 from typing import Any
 
+import anyio
 from fastapi import APIRouter, Request, Response
 from starlette.datastructures import UploadFile
 
@@ -171,7 +172,9 @@ async def create_cage(request: Request) -> dict[str, Any]:
     doc["id"] = result_id
     doc["links"] = _links(result_id, doc)
     doc.setdefault("model_version", None)
-    state.results.put(result_id, outcome)
+    # in a thread: the document goes to the workers' shared folder, which the event loop should not
+    # wait on; it is there before the answer is, for a GET that reaches another worker
+    await anyio.to_thread.run_sync(state.results.put, result_id, outcome)
     state.metrics.results.set(len(state.results))
     state.metrics.observe_stages(doc["timings_ms"])
     return doc
