@@ -76,13 +76,17 @@ class Segmentation:
     timings_ms: dict[str, float]
 
 
-def _lab(rgb: NDArray[np.uint8]) -> FloatImage:
+def _blurred_lab(rgb: NDArray[np.uint8], sigma_px: float) -> FloatImage:
+    """CIELAB (float32) of ``rgb``, Gaussian-blurred by ``sigma_px``, in one buffer: the conversion and
+    the blur run in place. Each fresh image-sized temporary can be handed back to the system when
+    freed and faulted in again on the next call, depending on the heap's state (``rgb.astype`` then a
+    division, then a converted copy, then a blurred one: up to 1.9 against 0.77 ms on a 320 x 240
+    image). The values are those of the out-of-place calls, to the bit."""
     import cv2
 
-    # one pass to float: ``rgb.astype(np.float32) / 255.0`` makes a temporary the size of the result,
-    # and freeing it can hand its pages back to the system only to fault them in again on the next
-    # call (0.9 against 0.05 ms on a 320 x 240 image); the values are the same to the bit
-    lab: FloatImage = cv2.cvtColor(np.divide(rgb, np.float32(255.0), dtype=np.float32), cv2.COLOR_RGB2Lab)
+    lab: FloatImage = np.divide(rgb, np.float32(255.0), dtype=np.float32)
+    cv2.cvtColor(lab, cv2.COLOR_RGB2Lab, dst=lab)
+    cv2.GaussianBlur(lab, (0, 0), sigma_px, dst=lab)
     return lab
 
 
@@ -713,7 +717,7 @@ def segment(
         hs, ws = small.shape[:2]
         # detection on a lightly smoothed image: pixel noise averages out before the threshold, which
         # can then sit at 4 sigma of the smoothed noise instead of the raw one
-        lab_s = cv2.GaussianBlur(_lab(small), (0, 0), DETECTION_BLUR_PX)
+        lab_s = _blurred_lab(np.ascontiguousarray(small), DETECTION_BLUR_PX)
         model = _fit_surface(lab_s, *_border_pixels(hs, ws))
         dist_s = model.distance(lab_s, polarity, hs, ws)
         threshold = max(_otsu(dist_s), 4.0 * model.sigma, 2.0)
@@ -752,7 +756,7 @@ def segment(
         c0, c1 = max(0, (bx - pad) * f), min(rw, (bx + bw + pad) * f)
         # a touch of smoothing steadies the half-contrast crossing against pixel and JPEG noise
         # (sigma 0.6 px: 74.7 % -> 75.7 % of synthetic cases at the bar; 1.0 px rounds corners)
-        lab_c = cv2.GaussianBlur(_lab(np.ascontiguousarray(view[r0:r1, c0:c1])), (0, 0), EDGE_BLUR_PX)
+        lab_c = _blurred_lab(np.ascontiguousarray(view[r0:r1, c0:c1]), EDGE_BLUR_PX)
         dist_c = model.distance(lab_c, polarity, rh, rw, (r0, c0))
         coarse = pick.obj.astype(np.uint8)
         if f > 1:
