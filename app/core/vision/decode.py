@@ -426,7 +426,10 @@ def decode_image(
         rgb = cv2.cvtColor(np.ascontiguousarray(raw[:, :, 0]), cv2.COLOR_GRAY2RGB)
         alpha = raw[:, :, 1] >= 128
     elif channels == 3:
-        rgb = cv2.cvtColor(raw, cv2.COLOR_BGR2RGB)
+        # in place when the decoder's buffer allows: a second image-sized buffer per decode is a
+        # fresh allocation the heap may fault in page by page
+        inplace = raw.flags.c_contiguous and raw.flags.writeable
+        rgb = cv2.cvtColor(raw, cv2.COLOR_BGR2RGB, dst=raw if inplace else None)
     elif channels == 4:
         rgb = cv2.cvtColor(raw, cv2.COLOR_BGRA2RGB)
         alpha = raw[:, :, 3] >= 128
