@@ -20,20 +20,21 @@ from __future__ import annotations
 
 import logging
 import socket
-from typing import Any
+from typing import Any, TypeVar
 
 __all__ = ["PortShare", "bind_shared_port", "reuseport_available"]
 
 logger = logging.getLogger("uvicorn.error")
+_Socket = TypeVar("_Socket", bound=socket.socket)
 
 
 def reuseport_available() -> bool:
     return hasattr(socket, "SO_REUSEPORT")
 
 
-def _reuseport_socket(family: int, host: str, port: int) -> socket.socket:
-    """A socket bound to (host, port) with SO_REUSEPORT: what a worker listens on."""
-    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
+def _bound(kind: type[_Socket], family: int, host: str, port: int) -> _Socket:
+    """A ``kind`` socket bound to (host, port) with SO_REUSEPORT."""
+    sock = kind(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
@@ -41,6 +42,12 @@ def _reuseport_socket(family: int, host: str, port: int) -> socket.socket:
     except OSError:
         sock.close()
         raise
+    return sock
+
+
+def _reuseport_socket(family: int, host: str, port: int) -> socket.socket:
+    """What a worker listens on: a socket of its own on the shared address."""
+    sock = _bound(socket.socket, family, host, port)
     sock.set_inheritable(True)
     return sock
 
@@ -57,14 +64,7 @@ class PortShare(socket.socket):
 def bind_shared_port(host: str, port: int, *, scheme: str = "http") -> PortShare:
     """Bind the port for the workers, and log where the service runs as uvicorn does."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = PortShare(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
-    try:
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
-        sock.bind((host, port))
-    except OSError:
-        sock.close()
-        raise
+    sock = _bound(PortShare, family, host, port)
     shown = f"[{host}]" if family == socket.AF_INET6 else host
     logger.info(
         "Uvicorn running on %s://%s:%d (Press CTRL+C to quit); each worker listens on its own socket "
