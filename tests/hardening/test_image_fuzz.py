@@ -46,6 +46,7 @@ from app.api import Settings, create_app
 from app.api.problems import problem_for
 from app.core.vision.decode import MAX_JPEG_SCANS
 from app.core.vision.pipeline import image_silhouette
+from app.core.vision.segment import compile_kernels
 from app.errors import CagenetError
 from tests.live import ROOT, live_server
 from tests.mutations import mutate
@@ -455,8 +456,11 @@ def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
         store=folder / "model_store", grid=GRID, results_dir=folder / "results", sync_label_seconds=60.0
     )
     with TestClient(create_app(service), raise_server_exceptions=False) as test_client:
-        # the first image pays for the JIT and the caches: not a case's time
+        # the first image pays for the JIT and the caches: not a case's time; and the kernels of a
+        # support surface, which that image does not reach, are compiled too (a bit-flipped JPEG that
+        # reached them first took 2 s in a clean clone)
         test_client.post("/v1/cages", files={"image": ("warm", valid()["png"])}, data={"method": "analytic"})
+        compile_kernels()
         yield test_client
 
 

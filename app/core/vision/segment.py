@@ -640,6 +640,17 @@ def _search_surface(
     return found, model, level
 
 
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) every kernel ``segment`` may call, on tiny inputs, so
+    that the first image does not pay for it. An image of an object on plain ground does not reach
+    the support-surface kernels, which a photo of an object on a board does."""
+    lab = np.zeros((4, 4, 3), dtype=np.float32)
+    where = np.ones((4, 4), dtype=bool)
+    _fit_surface_where(lab, where).distance(lab, Polarity.AUTO, 4, 4)
+    _otsu_level(np.zeros(4, dtype=np.float32), np.float32(1.0))
+    _component_stats(np.zeros((4, 4), dtype=np.int32), 1)
+
+
 def segment(
     rgb: NDArray[np.uint8],
     *,

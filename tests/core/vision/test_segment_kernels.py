@@ -7,6 +7,8 @@ the thinned pixel list) and to rounding where the arithmetic is reordered (the b
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 from hypothesis import given, settings
@@ -14,12 +16,15 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from app.core.vision.segment import (
+    _component_stats,
+    _distance_kernel,
     _fill_holes,
     _fit_kernel,
     _otsu_level,
     _percentile_near_top,
     _thinned_nonzero,
     _weighted,
+    compile_kernels,
 )
 
 
@@ -158,3 +163,18 @@ def test_fill_holes_fills_what_the_outside_cannot_reach(seed: int, h: int, w: in
     big = np.zeros((h + 4, w + 4), dtype=bool)
     big[2:-2, 2:-2] = mask
     np.testing.assert_array_equal(_fill_holes(big[2:-2, 2:-2]), ~outside)
+
+
+def test_compile_kernels_compiles_what_a_board_photo_needs() -> None:
+    """After compile_kernels every segmentation kernel has a compiled signature (numba's dispatchers
+    list them), so the first image that reaches the support-surface search does not compile."""
+    compile_kernels()
+    kernels: dict[str, Any] = {
+        "_fit_kernel": _fit_kernel,
+        "_thinned_nonzero": _thinned_nonzero,
+        "_otsu_level": _otsu_level,
+        "_component_stats": _component_stats,
+        "_distance_kernel": _distance_kernel,
+    }
+    for name, kernel in kernels.items():
+        assert kernel.signatures, f"{name} is not compiled"
