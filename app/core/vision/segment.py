@@ -209,12 +209,18 @@ def _thinned_nonzero(
 
 
 @njit(cache=True, nogil=True)
-def _median32(values: NDArray[np.float32]) -> float:  # pragma: no cover - compiled
+def _middle_pair(values: NDArray[np.float32]) -> tuple[np.float32, np.float32]:  # pragma: no cover
+    """The two middle order statistics of ``values`` (the same one twice for an odd count)."""
     ordered = np.sort(values)
     n = len(ordered)
-    if n % 2:
-        return float(ordered[n // 2])
-    return float((ordered[n // 2 - 1] + ordered[n // 2]) / np.float32(2.0))
+    return ordered[(n - 1) // 2], ordered[n // 2]
+
+
+@njit(cache=True, nogil=True)
+def _median32(values: NDArray[np.float32]) -> float:  # pragma: no cover - compiled
+    """``np.median`` of float32 values: the middle pair's mean in float32."""
+    lo, hi = _middle_pair(values)
+    return float((lo + hi) / np.float32(2.0)) if lo != hi else float(lo)
 
 
 @njit(cache=True, nogil=True)
@@ -229,14 +235,45 @@ def _weighted_rows(delta: NDArray[np.float64]) -> NDArray[np.float32]:  # pragma
 
 
 @njit(cache=True, nogil=True)
+def _solve_spd(M: NDArray[np.float64], B: NDArray[np.float64]) -> NDArray[np.float64]:  # pragma: no cover
+    """M X = B for a small symmetric positive definite M (Cholesky): the normal equations' solve,
+    without LAPACK, whose binding took most of the kernel's 15 s compilation."""
+    n = M.shape[0]
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = M[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = np.sqrt(acc) if i == j else acc / L[j, j]
+    X = np.empty_like(B)
+    y = np.empty(n)
+    for c in range(B.shape[1]):
+        for i in range(n):
+            acc = B[i, c]
+            for k in range(i):
+                acc -= L[i, k] * y[k]
+            y[i] = acc / L[i, i]
+        for i in range(n - 1, -1, -1):
+            acc = y[i]
+            for k in range(i + 1, n):
+                acc -= L[k, i] * X[k, c]
+            X[i, c] = acc / L[i, i]
+    return X
+
+
+@njit(cache=True, nogil=True)
 def _fit_kernel(
     lab: FloatImage, vv: NDArray[np.intp], uu: NDArray[np.intp], h: int, w: int
 ) -> tuple[NDArray[np.float64], float]:  # pragma: no cover - compiled
     # compiled: as numpy calls on ~1,200 samples this was about 0.6-0.9 ms a fit, nearly all of it call
-    # overhead, and segment fits twice when the object lies on a board
+    # overhead, and segment fits twice when the object lies on a board. Plain loops (no LAPACK, no
+    # array expressions) keep numba's first compilation at a few seconds.
     n = len(uu)
     A = np.empty((n, 6))
     samples = np.empty((n, 3))
+    column = np.empty(n, dtype=np.float32)
+    centre = np.empty(3)
     for k in range(n):
         un = uu[k] / max(w - 1, 1) * 2 - 1
         vn = vv[k] / max(h - 1, 1) * 2 - 1
@@ -245,16 +282,25 @@ def _fit_kernel(
             samples[k, c] = lab[vv[k], uu[k], c]
     # start from the half of the samples nearest the median colour: the fit then locks onto the dominant
     # surface even when an object or a second surface covers much of the band
-    centre = np.empty(3)
     for c in range(3):
-        centre[c] = np.median(samples[:, c])
-    spread = _weighted_rows(samples - centre)
+        for k in range(n):
+            column[k] = lab[vv[k], uu[k], c]
+        lo, hi = _middle_pair(column)  # float32 values: np.median's float64 mean of them is exact
+        centre[c] = (np.float64(lo) + np.float64(hi)) / 2.0
+    delta = np.empty((n, 3))
+    for k in range(n):
+        for c in range(3):
+            delta[k, c] = samples[k, c] - centre[c]
+    spread = _weighted_rows(delta)
     keep = spread <= _median32(spread)
     coef = np.zeros((6, 3))
     sigma = 1.0
+    kept = np.empty(n, dtype=np.float32)
     for _ in range(3):
         # normal equations: 6 x 6, far cheaper than a general least-squares solve on thousands of rows
-        normal = 1e-9 * np.eye(6)
+        normal = np.zeros((6, 6))
+        for a in range(6):
+            normal[a, a] = 1e-9
         rhs = np.zeros((6, 3))
         for k in range(n):
             if not keep[k]:
@@ -264,14 +310,28 @@ def _fit_kernel(
                     normal[a, b] += A[k, a] * A[k, b]
                 for c in range(3):
                     rhs[a, c] += A[k, a] * samples[k, c]
-        coef = np.asarray(np.linalg.solve(normal, rhs), dtype=np.float64)
-        residual = _weighted_rows(samples - A @ coef)
+        coef = _solve_spd(normal, rhs)
+        for k in range(n):
+            for c in range(3):
+                fitted = 0.0
+                for a in range(6):
+                    fitted += A[k, a] * coef[a, c]
+                delta[k, c] = samples[k, c] - fitted
+        residual = _weighted_rows(delta)
+        m = 0
+        for k in range(n):
+            if keep[k]:
+                kept[m] = residual[k]
+                m += 1
         # a robust scale of the residual norm: for Gaussian noise it is about 2.3 per-channel sigmas
         # (the median of a 3-channel norm is 1.54 sigma); the true per-channel value was tried and
         # measured no better (docs/method.md), so the thresholds below keep this scale
-        sigma = max(1.4826 * _median32(residual[keep]), 0.5)
-        keep = residual <= 3.0 * sigma + 1.0
-        if keep.sum() < 12:
+        sigma = max(1.4826 * _median32(kept[:m]), 0.5)
+        count = 0
+        for k in range(n):
+            keep[k] = residual[k] <= 3.0 * sigma + 1.0
+            count += keep[k]
+        if count < 12:
             keep[:] = True
     return coef, sigma
 
