@@ -49,7 +49,8 @@ def test_smoke_script_runs_against_this_install() -> None:
 
 def test_default_command_is_the_service_and_it_serves(tmp_path: Path) -> None:
     """The image runs `cagenet serve`; docker/serve_smoke.py (run at build time) starts it and computes a
-    caging set over HTTP. Here it runs against this install, on a copy of the shipped store."""
+    caging set over HTTP from a polygon and from a PNG (which compiles the vision kernels into the
+    image's cache). Here it runs against this install, on a copy of the shipped store."""
     entry = json.loads(re.search(r"^ENTRYPOINT (\[.*\])$", DOCKERFILE, re.M).group(1))  # type: ignore[union-attr]
     cmd = json.loads(re.search(r"^CMD (\[.*\])$", DOCKERFILE, re.M).group(1))  # type: ignore[union-attr]
     assert [*entry, *cmd] == ["cagenet", "serve"]
