@@ -40,6 +40,9 @@ __all__ = ["Polarity", "Segmentation", "mask_edge_field", "segment", "select_obj
 BoolArray = NDArray[np.bool_]
 FloatImage = NDArray[np.float32]
 
+# the colour distance weighs luminance down (shadows change mostly L); a lower weight for darkening
+# only, against cast shadows, was measured: it lost dark objects on the real photos and gained nothing
+# on the synthetic shadow cases (docs/method.md)
 LUMINANCE_WEIGHT = 0.5
 MIN_OBJECT_PX = 400
 MIN_OBJECT_SIDE_PX = 12
@@ -90,21 +93,6 @@ def _blurred_lab(rgb: NDArray[np.uint8], sigma_px: float) -> FloatImage:
     return lab
 
 
-def _design(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=-1)
-
-
-def _weighted(delta: FloatImage) -> FloatImage:
-    """Colour distance with luminance down-weighted, from (..., 3) Lab differences.
-
-    (A lower weight for darkening only, against cast shadows, was measured: it lost dark objects on
-    the real photos and gained nothing on the synthetic shadow cases; docs/method.md.)
-    """
-    dl, da, db = delta[..., 0], delta[..., 1], delta[..., 2]
-    out: FloatImage = np.sqrt(LUMINANCE_WEIGHT * dl * dl + da * da + db * db).astype(np.float32, copy=False)
-    return out
-
-
 @dataclass(frozen=True)
 class _Surface:
     """A robust quadratic colour model: coefficients over normalised (u, v) in [-1, 1], and noise."""
@@ -120,10 +108,10 @@ class _Surface:
         w: int,
         origin: tuple[int, int] = (0, 0),
     ) -> FloatImage:
-        """Colour distance (``_weighted``) of ``lab`` (H', W', 3) from the modelled colour, where ``lab``
-        holds the pixels of an h x w image from row, column ``origin`` on. With a known polarity, pixels
-        changed the other way (lighter than the background when the object is dark) count as background
-        whatever their hue."""
+        """Colour distance (luminance weighed by ``LUMINANCE_WEIGHT``) of ``lab`` (H', W', 3) from the
+        modelled colour, where ``lab`` holds the pixels of an h x w image from row, column ``origin``
+        on. With a known polarity, pixels changed the other way (lighter than the background when the
+        object is dark) count as background whatever their hue."""
         sign = 1 if polarity is Polarity.DARK else -1 if polarity is Polarity.LIGHT else 0
         out: FloatImage = _distance_kernel(
             np.ascontiguousarray(lab, dtype=np.float32), self.coef, h, w, origin[0], origin[1], sign
@@ -225,7 +213,7 @@ def _median32(values: NDArray[np.float32]) -> float:  # pragma: no cover - compi
 
 @njit(cache=True, nogil=True)
 def _weighted_rows(delta: NDArray[np.float64]) -> NDArray[np.float32]:  # pragma: no cover - compiled
-    # _weighted's float32 arithmetic, row by row
+    # the colour distance of (n, 3) Lab differences, in float32 as the image's distance kernel has it
     out = np.empty(delta.shape[0], dtype=np.float32)
     lw = np.float32(LUMINANCE_WEIGHT)
     for k in range(delta.shape[0]):

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from app.core.vision.segment import (
+    LUMINANCE_WEIGHT,
     _component_stats,
     _distance_kernel,
     _fill_holes,
@@ -23,7 +24,6 @@ from app.core.vision.segment import (
     _otsu_level,
     _percentile_near_top,
     _thinned_nonzero,
-    _weighted,
     compile_kernels,
 )
 
@@ -94,6 +94,13 @@ def test_thinned_nonzero_is_numpys_nonzero_strided(
     got_rows, got_cols = _thinned_nonzero(where, count, target)
     np.testing.assert_array_equal(got_rows, rows[::step])
     np.testing.assert_array_equal(got_cols, cols[::step])
+
+
+def _weighted(delta: NDArray[np.float32]) -> NDArray[np.float32]:
+    """The colour distance of (..., 3) Lab differences, as numpy computed it before the fit kernel."""
+    dl, da, db = delta[..., 0], delta[..., 1], delta[..., 2]
+    out: NDArray[np.float32] = np.sqrt(LUMINANCE_WEIGHT * dl * dl + da * da + db * db).astype(np.float32)
+    return out
 
 
 def _fit_reference(
