@@ -163,73 +163,106 @@ def make_grid(
 
 
 @numba.njit(cache=True, nogil=True)
-def _scan_cells(G: NDArray[np.float64]) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """Per cell: is it an exit (x/y edge or next to an infeasible cell), is it a local minimum.
+def _is_exit(G: NDArray[np.float64], ix: int, iy: int, it: int) -> bool:
+    """A cell on the x/y domain edge or next to an infeasible one (26-neighbourhood, theta periodic)."""
+    nx, ny, nt = G.shape
+    if ix == 0 or iy == 0 or ix == nx - 1 or iy == ny - 1:
+        return True
+    for jx in range(ix - 1, ix + 2):
+        for jy in range(iy - 1, iy + 2):
+            for dt in range(-1, 2):
+                jt = it + dt
+                if jt < 0:
+                    jt += nt
+                elif jt >= nt:
+                    jt -= nt
+                if not math.isfinite(G[jx, jy, jt]):
+                    return True
+    return False
 
-    Exits: the infeasible cells dilated by the 26-neighbourhood, separably (theta, then y, then x) on
-    byte masks. Minima: a finite non-exit cell no higher than its 26 neighbours, checked neighbour by
-    neighbour with an early exit: almost every cell has a lower neighbour among its first few, so this
-    reads a small part of what full neighbourhood minima would (3-4x faster, no float temporaries:
-    the pass is memory-bound). Cells beyond the x/y edges are no neighbours; theta wraps around.
-    Serial on purpose: the service runs several requests at once on few cores.
+
+@numba.njit(cache=True, nogil=True)
+def _no_lower_neighbour(G: NDArray[np.float64], ix: int, iy: int, it: int) -> bool:
+    """No cell of the 26-neighbourhood (those on the grid; theta periodic) is lower than this one."""
+    nx, ny, nt = G.shape
+    v = G[ix, iy, it]
+    for jx in range(max(ix - 1, 0), min(ix + 2, nx)):
+        for jy in range(max(iy - 1, 0), min(iy + 2, ny)):
+            for dt in range(-1, 2):
+                jt = it + dt
+                if jt < 0:
+                    jt += nt
+                elif jt >= nt:
+                    jt -= nt
+                if G[jx, jy, jt] < v:
+                    return False
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _theta_candidate(before: float, v: float, after: float) -> bool:
+    """Finite and no higher than its two theta neighbours: without branches, so the loop over a row
+    does not stall on mispredictions."""
+    return (v < math.inf) & (v > -math.inf) & (not (before < v)) & (not (after < v))
+
+
+@numba.njit(cache=True, nogil=True)
+def _scan_minima(G: NDArray[np.float64], found: NDArray[np.int64]) -> int:
+    """Write the flat indices of the local minima (see ``_local_minima``) to ``found``; their count,
+    or -1 when ``found`` is too small (the loop never rebinds it: numba compiles a loop over an array
+    that may be rebound several times slower).
+
+    The theta neighbours share the row's cache lines and almost every cell has a lower one, so a
+    first pass over each row flags the few cells that have none; only those read their 26 neighbours
+    and take the exit test.
     """
     nx, ny, nt = G.shape
-    bad = np.empty((nx, ny, nt), dtype=np.uint8)
+    count = 0
+    flag = np.empty(nt, dtype=np.bool_)
     for ix in range(nx):
         for iy in range(ny):
+            row = G[ix, iy]
+            flag[0] = _theta_candidate(row[nt - 1], row[0], row[1 % nt])
+            for it in range(1, nt - 1):
+                flag[it] = _theta_candidate(row[it - 1], row[it], row[it + 1])
+            flag[nt - 1] = _theta_candidate(row[nt - 2], row[nt - 1], row[0])
             for it in range(nt):
-                bad[ix, iy, it] = 0 if math.isfinite(G[ix, iy, it]) else 1
-    d1 = np.empty_like(bad)
-    for ix in range(nx):
-        for iy in range(ny):
-            for it in range(nt):
-                a = bad[ix, iy, it - 1 if it > 0 else nt - 1]
-                c = bad[ix, iy, it + 1 if it < nt - 1 else 0]
-                d1[ix, iy, it] = a | bad[ix, iy, it] | c
-    d2 = np.empty_like(bad)
-    for ix in range(nx):
-        for iy in range(ny):
-            y0, y1 = max(iy - 1, 0), min(iy + 1, ny - 1)
-            for it in range(nt):
-                d2[ix, iy, it] = d1[ix, y0, it] | d1[ix, iy, it] | d1[ix, y1, it]
-    exit_ = np.zeros((nx, ny, nt), dtype=np.bool_)
-    minimum = np.zeros((nx, ny, nt), dtype=np.bool_)
-    for ix in range(nx):
-        x0, x1 = max(ix - 1, 0), min(ix + 1, nx - 1)
-        for iy in range(ny):
-            edge = ix == 0 or iy == 0 or ix == nx - 1 or iy == ny - 1
-            y0, y1 = max(iy - 1, 0), min(iy + 1, ny - 1)
-            for it in range(nt):
-                v = G[ix, iy, it]
-                if not math.isfinite(v):
+                if not flag[it] or not _no_lower_neighbour(G, ix, iy, it) or _is_exit(G, ix, iy, it):
                     continue
-                is_exit = edge or (d2[x0, iy, it] | d2[ix, iy, it] | d2[x1, iy, it]) != 0
-                exit_[ix, iy, it] = is_exit
-                if is_exit:
-                    continue
-                lowest = True
-                for jx in range(x0, x1 + 1):
-                    for jy in range(y0, y1 + 1):
-                        for dt in range(-1, 2):
-                            jt = it + dt
-                            if jt < 0:
-                                jt += nt
-                            elif jt >= nt:
-                                jt -= nt
-                            if G[jx, jy, jt] < v:
-                                lowest = False
-                                break
-                        if not lowest:
-                            break
-                    if not lowest:
-                        break
-                minimum[ix, iy, it] = lowest
-    return exit_, minimum
+                if count == found.shape[0]:
+                    return -1
+                found[count] = (ix * ny + iy) * nt + it
+                count += 1
+    return count
+
+
+@numba.njit(cache=True, nogil=True)
+def _local_minima(G: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Flat indices (ascending) of the finite non-exit cells no higher than any of their 26 neighbours.
+
+    Cells beyond the x/y edges are no neighbours; theta wraps around. Serial on purpose: the service
+    runs several requests at once on few cores.
+    """
+    found = np.empty(max(256, G.size // 256), dtype=np.int64)
+    while True:
+        count = _scan_minima(G, found)
+        if count >= 0:
+            return found[:count]
+        found = np.empty(2 * found.shape[0], dtype=np.int64)
 
 
 @numba.njit(cache=True)
-def _heap_push(keys: NDArray[np.float64], vals: NDArray[np.int64], size: int, key: float, val: int) -> int:
-    """Min-heap on (g, cell): equal g pop in cell order, so regions do not depend on the heap layout."""
+def _heap_push(
+    keys: NDArray[np.float64],
+    vals: NDArray[np.int64],
+    tags: NDArray[np.int64],
+    size: int,
+    key: float,
+    val: int,
+    tag: int,
+) -> int:
+    """Min-heap on (g, cell) carrying a tag: equal g pop in cell order, so regions do not depend on the
+    heap layout."""
     i = size
     while i > 0:
         parent = (i - 1) >> 1
@@ -237,17 +270,19 @@ def _heap_push(keys: NDArray[np.float64], vals: NDArray[np.int64], size: int, ke
             break
         keys[i] = keys[parent]
         vals[i] = vals[parent]
+        tags[i] = tags[parent]
         i = parent
     keys[i] = key
     vals[i] = val
+    tags[i] = tag
     return size + 1
 
 
 @numba.njit(cache=True)
-def _heap_pop(keys: NDArray[np.float64], vals: NDArray[np.int64], size: int) -> int:
+def _heap_pop(keys: NDArray[np.float64], vals: NDArray[np.int64], tags: NDArray[np.int64], size: int) -> int:
     """Remove the root (read it before calling); returns the new size."""
     size -= 1
-    key, val = keys[size], vals[size]
+    key, val, tag = keys[size], vals[size], tags[size]
     i = 0
     while True:
         child = 2 * i + 1
@@ -262,16 +297,114 @@ def _heap_pop(keys: NDArray[np.float64], vals: NDArray[np.int64], size: int) -> 
             break
         keys[i] = keys[child]
         vals[i] = vals[child]
+        tags[i] = tags[child]
         i = child
     keys[i] = key
     vals[i] = val
+    tags[i] = tag
     return size
 
 
-@numba.njit(cache=True)
+_CLAIMED = 1 << 30
+_FULL_REGION, _FULL_HEAP = -1, -2
+
+
+@numba.njit(cache=True, nogil=True)
+def _flood_one(
+    G: NDArray[np.float64],
+    start_cell: int,
+    fid: int,
+    delta: float,
+    stamp: NDArray[np.int32],
+    heap: tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]],
+    region: NDArray[np.int64],
+    pusher: NDArray[np.int64],
+    beyond: NDArray[np.bool_],
+    start: int,
+) -> tuple[int, float, int]:
+    """One priority flood from ``start_cell``, its region written from ``start`` on.
+
+    Returns (end of the region, spill level, stop reason), or ``_FULL_REGION`` / ``_FULL_HEAP`` as the
+    end when a buffer is too small: the caller grows it and floods again under a new ``fid``. The
+    buffers are never reallocated in here because numba compiles a loop whose arrays may be rebound
+    about five times slower.
+    """
+    keys, vals, tags = heap
+    _, ny, nt = G.shape
+    g = G.ravel()
+    sy = nt
+    sx = ny * nt
+    level = g[start_cell]
+    size = _heap_push(keys, vals, tags, 0, level, start_cell, -1)
+    stamp[start_cell] = fid | (stamp[start_cell] & _CLAIMED)
+    reason = STOP_ENCLOSED
+    used = start
+    raise_pos = start
+    while size > 0:
+        gv, cell, tag = keys[0], vals[0], tags[0]
+        size = _heap_pop(keys, vals, tags, size)
+        if gv < level - delta:
+            reason = STOP_PASS
+            break
+        if gv > level:
+            level = gv
+            raise_pos = used
+        ix = cell // sx
+        rest = cell - ix * sx
+        iy = rest // sy
+        it = rest - iy * sy
+        if _is_exit(G, ix, iy, it):
+            reason = STOP_ESCAPE
+            break
+        stamp[cell] |= _CLAIMED
+        if used == region.shape[0]:
+            return _FULL_REGION, level, reason
+        region[used] = cell
+        pusher[used] = tag
+        beyond[used] = False
+        here = used
+        used += 1
+        # a popped cell is no exit, so it is off the x/y edges and its neighbours are on the grid
+        for a in range(-1, 2):
+            for b in range(-1, 2):
+                row = (ix + a) * sx + (iy + b) * sy
+                for c in range(-1, 2):
+                    jt = it + c
+                    if jt < 0:
+                        jt += nt
+                    elif jt >= nt:
+                        jt -= nt
+                    nb = row + jt
+                    mark = stamp[nb]
+                    if (mark & ~_CLAIMED) == fid:
+                        continue
+                    stamp[nb] = fid | (mark & _CLAIMED)
+                    w = g[nb]
+                    if not math.isfinite(w):
+                        continue
+                    if size == keys.shape[0]:
+                        return _FULL_HEAP, level, reason
+                    size = _heap_push(keys, vals, tags, size, w, nb, here)
+    if reason == STOP_PASS:
+        # The cells popped after the last rise of the water, downstream of the cell that raised it,
+        # are the far side of the pass the flood stopped at: they lie in the deeper basin (within
+        # delta of the pass, which is why they were popped). Drop them, so that the section does
+        # not depend on which side of two equal passes the heap happened to descend first.
+        beyond[raise_pos] = True
+        keep = raise_pos + 1
+        for pos in range(raise_pos + 1, used):
+            if beyond[pusher[pos]]:
+                beyond[pos] = True
+            else:
+                region[keep] = region[pos]
+                keep += 1
+        used = keep
+    return used, level, reason
+
+
+@numba.njit(cache=True, nogil=True)
 def _flood_all(
     G: NDArray[np.float64],
-    exit_: NDArray[np.bool_],
     minima: NDArray[np.int64],
     delta: float,
 ) -> tuple[
@@ -286,18 +419,22 @@ def _flood_all(
 
     Returns per kept basin: its minimum's flat cell, sigma*, stop reason, region start and length in
     the returned flat-cell buffer, and the buffer.
+
+    The floods touch a few per cent of the grid, so the only grid-sized array is ``stamp``: per cell
+    the last flood that pushed it (low bits) and whether any flood popped it (``_CLAIMED``). What a
+    flood needs of its own cells (which cell pushed each, which lie beyond the pass) lives in buffers
+    indexed by position in the region, sized to the floods: grid-sized scratch arrays cost more to
+    allocate and fault in than the floods take.
     """
-    nx, ny, nt = G.shape
-    n = nx * ny * nt
+    n = G.size
     g = G.ravel()
-    ex = exit_.ravel()
-    claimed = np.zeros(n, dtype=np.bool_)
     stamp = np.zeros(n, dtype=np.int32)
-    beyond = np.zeros(n, dtype=np.int32)
-    parent = np.empty(n, dtype=np.int64)
-    keys = np.empty(1024, dtype=np.float64)
-    vals = np.empty(1024, dtype=np.int64)
-    region = np.empty(max(1024, n // 4), dtype=np.int64)
+    capacity = max(4096, n // 128)
+    heap = (np.empty(capacity, np.float64), np.empty(capacity, np.int64), np.empty(capacity, np.int64))
+    capacity = max(4096, n // 32)
+    region = np.empty(capacity, dtype=np.int64)
+    pusher = np.empty(capacity, dtype=np.int64)  # region position of the cell that pushed this one
+    beyond = np.empty(capacity, dtype=np.bool_)
     used = 0
     kept_cell = np.empty(minima.shape[0], dtype=np.int64)
     kept_sigma = np.empty(minima.shape[0], dtype=np.float64)
@@ -306,98 +443,37 @@ def _flood_all(
     kept_len = np.empty(minima.shape[0], dtype=np.int64)
     n_kept = 0
     fid = 0
-    sy = nt
-    sx = ny * nt
     for m in range(minima.shape[0]):
         start_cell = minima[m]
-        if claimed[start_cell]:
+        if stamp[start_cell] & _CLAIMED:
             continue
-        fid += 1
-        level = g[start_cell]
-        size = _heap_push(keys, vals, 0, level, start_cell)
-        stamp[start_cell] = fid
-        reason = STOP_ENCLOSED
-        start = used
-        raise_pos = start
-        raise_cell = start_cell
-        while size > 0:
-            gv, cell = keys[0], vals[0]
-            size = _heap_pop(keys, vals, size)
-            if gv < level - delta:
-                reason = STOP_PASS
+        while True:
+            # a retry after growing a buffer pops the same cells again: the claims it left are its own
+            fid += 1
+            end, level, reason = _flood_one(
+                G, start_cell, fid, delta, stamp, heap, region, pusher, beyond, used
+            )
+            if end == _FULL_HEAP:
+                size = 2 * heap[0].shape[0]
+                heap = (np.empty(size, np.float64), np.empty(size, np.int64), np.empty(size, np.int64))
+            elif end == _FULL_REGION:
+                size = 2 * region.shape[0]
+                grown = np.empty(size, dtype=np.int64)
+                grown[:used] = region[:used]
+                region = grown
+                pusher = np.empty(size, dtype=np.int64)
+                beyond = np.empty(size, dtype=np.bool_)
+            else:
                 break
-            if gv > level:
-                level = gv
-                raise_pos = used
-                raise_cell = cell
-            if ex[cell]:
-                reason = STOP_ESCAPE
-                break
-            claimed[cell] = True
-            if used == region.shape[0]:
-                bigger = np.empty(2 * region.shape[0], dtype=np.int64)
-                bigger[:used] = region[:used]
-                region = bigger
-            region[used] = cell
-            used += 1
-            ix = cell // sx
-            rest = cell - ix * sx
-            iy = rest // sy
-            it = rest - iy * sy
-            for a in range(-1, 2):
-                jx = ix + a
-                if jx < 0 or jx >= nx:
-                    continue
-                for b in range(-1, 2):
-                    jy = iy + b
-                    if jy < 0 or jy >= ny:
-                        continue
-                    row = jx * sx + jy * sy
-                    for c in range(-1, 2):
-                        jt = it + c
-                        if jt < 0:
-                            jt += nt
-                        elif jt >= nt:
-                            jt -= nt
-                        nb = row + jt
-                        if stamp[nb] == fid:
-                            continue
-                        stamp[nb] = fid
-                        w = g[nb]
-                        if not math.isfinite(w):
-                            continue
-                        parent[nb] = cell
-                        if size == keys.shape[0]:
-                            k2 = np.empty(2 * size, dtype=np.float64)
-                            v2 = np.empty(2 * size, dtype=np.int64)
-                            k2[:size] = keys
-                            v2[:size] = vals
-                            keys, vals = k2, v2
-                        size = _heap_push(keys, vals, size, w, nb)
-        if reason == STOP_PASS:
-            # The cells popped after the last rise of the water, downstream of the cell that raised it,
-            # are the far side of the pass the flood stopped at: they lie in the deeper basin (within
-            # delta of the pass, which is why they were popped). Drop them, so that the section does
-            # not depend on which side of two equal passes the heap happened to descend first.
-            beyond[raise_cell] = fid
-            keep = raise_pos + 1
-            for pos in range(raise_pos + 1, used):
-                cell = region[pos]
-                if beyond[parent[cell]] == fid:
-                    beyond[cell] = fid
-                else:
-                    region[keep] = cell
-                    keep += 1
-            used = keep
         if level - g[start_cell] > delta:
             kept_cell[n_kept] = start_cell
             kept_sigma[n_kept] = level
             kept_reason[n_kept] = reason
-            kept_start[n_kept] = start
-            kept_len[n_kept] = used - start
+            kept_start[n_kept] = used
+            kept_len[n_kept] = end - used
             n_kept += 1
-        else:
-            used = start  # a shallow flood's cells stay claimed, its region is not kept
+            used = end
+        # a shallow flood's cells stay claimed, its region is not kept
     return (
         kept_cell[:n_kept],
         kept_sigma[:n_kept],
@@ -698,14 +774,13 @@ def caging_set(
     G = grasp_grid(poly, grid.xs, grid.ys, grid.thetas, pin_radius)
     t = lap("landscape", t)
 
-    exit_, is_min = _scan_cells(G)
-    flat_minima = np.flatnonzero(is_min.ravel())
+    flat_minima = _local_minima(G)
     # symmetric configurations have equal g up to rounding noise: order ties by cell, not by the noise
     values = np.round(G.ravel()[flat_minima], 9)
     flat_minima = flat_minima[np.lexsort((flat_minima, values))]
     t = lap("minima", t)
 
-    cells, sigmas, reasons, starts, lengths, region_buf = _flood_all(G, exit_, flat_minima, tolerance)
+    cells, sigmas, reasons, starts, lengths, region_buf = _flood_all(G, flat_minima, tolerance)
     nx, ny, nt = grid.shape
     basins = []
     for cell, sigma, reason, start, length in zip(cells, sigmas, reasons, starts, lengths, strict=True):

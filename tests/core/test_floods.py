@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from app.core.caging import _STOP_NAMES, _flood_all, _scan_cells, caging_set, make_grid
+from app.core.caging import _STOP_NAMES, _flood_all, _is_exit, _local_minima, caging_set, make_grid
 from app.core.geometry import polygon_centroid
 from app.core.grasping import grasp_grid
 from tests import shapes
@@ -31,10 +31,9 @@ def reference_floods(G: FloatArray, delta: float) -> list[SlowBasin]:
 
 def fast_floods(G: FloatArray, delta: float) -> list[SlowBasin]:
     """The compiled scan and floods, minima in the twin's order (g, flat index), in the twin's format."""
-    exit_, is_min = _scan_cells(G)
-    flat_minima = np.flatnonzero(is_min.ravel())
+    flat_minima = _local_minima(G)
     flat_minima = flat_minima[np.lexsort((flat_minima, G.ravel()[flat_minima]))]
-    cells, sigmas, reasons, starts, lengths, region = _flood_all(G, exit_, flat_minima, delta)
+    cells, sigmas, reasons, starts, lengths, region = _flood_all(G, flat_minima, delta)
     basins = []
     for cell, sigma, reason, start, length in zip(cells, sigmas, reasons, starts, lengths, strict=True):
         ijk = np.unravel_index(int(cell), G.shape)
@@ -84,6 +83,16 @@ def without_ties(G: FloatArray, seed: int = 0) -> FloatArray:
     return out
 
 
+def assert_scan_matches(G: FloatArray) -> None:
+    """``_is_exit`` at every finite cell and ``_local_minima`` against the reference scan."""
+    expected_exit, expected_min = scan_reference(G)
+    exit_ = np.zeros(G.shape, dtype=bool)
+    for ix, iy, it in zip(*np.nonzero(np.isfinite(G)), strict=True):
+        exit_[ix, iy, it] = _is_exit(G, int(ix), int(iy), int(it))
+    np.testing.assert_array_equal(exit_, expected_exit)
+    np.testing.assert_array_equal(_local_minima(G), np.flatnonzero(expected_min))
+
+
 def scan_reference(G: FloatArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Exit cells and local minima by explicit neighbour shifts (no separable trick)."""
     nx, ny, _ = G.shape
@@ -124,12 +133,9 @@ def polygon_landscape(name: str, shape: tuple[int, int, int], pin_radius: float)
 
 
 @pytest.mark.parametrize(("name", "shape", "pin_radius"), POLYGON_CASES)
-def test_scan_cells_on_polygons(name: str, shape: tuple[int, int, int], pin_radius: float) -> None:
+def test_scan_on_polygons(name: str, shape: tuple[int, int, int], pin_radius: float) -> None:
     G, _ = polygon_landscape(name, shape, pin_radius)
-    exit_, is_min = _scan_cells(G)
-    expected_exit, expected_min = scan_reference(G)
-    np.testing.assert_array_equal(exit_, expected_exit)
-    np.testing.assert_array_equal(is_min, expected_min)
+    assert_scan_matches(G)
 
 
 @pytest.mark.parametrize(("name", "shape", "pin_radius"), POLYGON_CASES)
@@ -235,11 +241,8 @@ def symmetric_landscapes(draw: st.DrawFn) -> FloatArray:
 
 @settings(max_examples=200, deadline=None)
 @given(G=landscapes())
-def test_scan_cells_on_random_landscapes(G: FloatArray) -> None:
-    exit_, is_min = _scan_cells(G)
-    expected_exit, expected_min = scan_reference(G)
-    np.testing.assert_array_equal(exit_, expected_exit)
-    np.testing.assert_array_equal(is_min, expected_min)
+def test_scan_on_random_landscapes(G: FloatArray) -> None:
+    assert_scan_matches(G)
 
 
 deltas = st.one_of(st.just(0.0), st.floats(0.0, 1.0, allow_nan=False))
@@ -258,3 +261,24 @@ def test_floods_on_symmetric_landscapes(G: FloatArray, delta: float) -> None:
     _, _, nt = G.shape
     np.testing.assert_array_equal(np.roll(np.rot90(G, 1, axes=(0, 1)), nt // 4, axis=2), G)
     assert_same_basins(fast_floods(G, delta), reference_floods(G, delta))
+
+
+def test_floods_that_outgrow_the_first_buffers() -> None:
+    """A bowl filling most of a 41 x 41 x 40 grid: its flood overflows the first region buffer (4,096
+    cells) and its frontier the first heap (4,096 entries), so ``_flood_all`` grows both and floods
+    again; the result is still the twin's, cell for cell."""
+    nx, nt = 41, 40
+    x = np.linspace(-1, 1, nx)[:, None, None]
+    t = (2 * math.pi * np.arange(nt) / nt)[None, None, :]
+    G = without_ties(x**2 + x.reshape(1, -1, 1) ** 2 + 0.01 * np.cos(t) + np.zeros((nx, nx, nt)))
+    fast = fast_floods(G, 0.0)
+    assert max(len(b["region"]) for b in fast) > 4 * 4096
+    assert_same_basins(fast, reference_floods(G, 0.0))
+
+
+def test_scan_with_more_minima_than_its_first_buffer() -> None:
+    """White noise on 30 x 30 x 30 cells has about a thousand local minima, past the 256 that
+    ``_local_minima`` first makes room for."""
+    G = np.random.default_rng(7).normal(size=(30, 30, 30))
+    assert len(_local_minima(G)) > 256
+    assert_scan_matches(G)
