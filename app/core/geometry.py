@@ -13,6 +13,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from app.core.distance_transform import opening_area, squared_distances
 from app.errors import InvalidPolygonError
 
 FloatArray = NDArray[np.float64]
@@ -377,7 +378,7 @@ def thinnest_part(polygon: FloatArray, area_fraction: float = 0.05, pixels: int 
     handle is thin over its length and is found; a tapering corner is thin only at its tip, holds
     little area, and does not count (the plain "smallest width of the medial axis" would be zero for
     every corner). Computed on the polygon rasterised with ``pixels`` across its larger extent, by
-    bisection on w with two distance transforms per step.
+    bisection on w, each step an exact distance transform (``distance_transform.opening_area``).
     """
     import cv2
 
@@ -388,20 +389,13 @@ def thinnest_part(polygon: FloatArray, area_fraction: float = 0.05, pixels: int 
     mask = np.zeros((int(shape[1]), int(shape[0])), dtype=np.uint8)
     vertices = np.round((polygon - lo) * scale * 16).astype(np.int32) + 4 * 16
     cv2.fillPoly(mask, [vertices.reshape(-1, 1, 2)], 1, lineType=cv2.LINE_8, shift=4)
-    dist = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    area = float(mask.sum())
-
-    def kept(radius: float) -> float:
-        centres = (dist >= radius).astype(np.uint8)
-        if not centres.any():
-            return 0.0
-        reach = cv2.distanceTransform(1 - centres, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        return float(((reach <= radius) & (mask > 0)).sum()) / area
-
-    low, high = 0.0, float(dist.max())
+    inside = mask > 0
+    depth2 = squared_distances(~inside)
+    area = float(np.count_nonzero(inside))
+    low, high = 0.0, math.sqrt(float(depth2.max()))
     for _ in range(12):
         mid = 0.5 * (low + high)
-        if kept(mid) >= 1.0 - area_fraction:
+        if opening_area(inside, depth2, mid * mid) / area >= 1.0 - area_fraction:
             low = mid
         else:
             high = mid
