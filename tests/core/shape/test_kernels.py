@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from app.core.shape import ShapeContextSettings, ShapeDescriptor, describe
@@ -159,11 +159,13 @@ def test_cyclic_dp_finds_the_cheapest_shift_of_all(C: np.ndarray, skip: float) -
     skip=st.sampled_from([0.05, 0.125, 1.0 / 3.0]),
     where=st.sampled_from([-0.2, -1e-3, 0.0, 1e-12, 1e-3, 0.2, math.inf]),
 )
+@example(C=np.array([[0.25, 0.0], [0.0, 0.0]]), skip=0.05, where=math.inf)  # a zero-cost match, no ceiling
 def test_a_ceiling_changes_nothing_below_it_and_only_says_more_above(
     C: np.ndarray, skip: float, where: float
 ) -> None:
     exact = _cyclic_dp(C, skip, True)
-    ceiling = exact[1] * (1.0 + where)
+    # ``where`` inf is no ceiling at all (and 0 x inf would be NaN for a match that costs nothing)
+    ceiling = math.inf if math.isinf(where) else exact[1] * (1.0 + where)
     shift, cost = _cyclic_dp(C, skip, True, ceiling)
     if cost <= ceiling + 1e-9 * (1.0 + abs(ceiling)):  # the caller takes this as the answer
         assert (shift, cost) == exact
