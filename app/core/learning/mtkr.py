@@ -129,20 +129,22 @@ Extrapolation (``MTKRHyperparameters.extrapolate``)
 ---------------------------------------------------
 Fewer rounds, each still a descent step. After round t has taken (L, S) from X_(t-1) to Y_t, the
 point Z_t = Y_t + beta (Y_t - X_(t-1)), balanced, replaces Y_t when F(Z_t) < F(Y_t); beta starts at
-1, grows by 1.5 after a kept step (to at most 8) and halves after a refused one. Z_t costs no pass
-over the design rows (B_i is linear in L). F still never increases. ``tol`` watches the plain
-round's move ||W(Y_t) - W(X_(t-1))||, the test of a fixed point of the alternation, and the round
-that meets it returns Y_t, not a step past it. (An earlier attempt that watched the move to Z_t took
-72 rounds instead of 54 on the bench's quadratic problem: the steps past a round move W further by
-design.) On bench/bench_learning.py's planted data (1,000 objects x 8 views) it took the quadratic
-design from 54 rounds to 26 and the linear one from 255 to 88; the quadratic answer is as far from a
-much longer fit (400 rounds towards tol = 1e-7) as the plain one (||W - W_long|| / ||W_long|| =
-8.0e-3 against 7.9e-3). It does not always shorten a fit. Where plain alternation creeps along a
-valley of F and stops on the rule because each round moves W little (small planted problems with a
-shared basis), extrapolation keeps descending the valley and can take more rounds to a lower F: 270
-rounds to F 0.817 against 35 to 0.823 on the bench's data for 50 objects (quadratic, K = 4: 400
-views for p K = 1,300 unknowns per output). That is the regime of the "Stopping and convergence"
-section, fewer label values than basis entries, where the penalties alone choose among
+1, grows by 1.5 after a kept step (to at most 8) and halves after a refused one. Testing Z_t costs
+no pass over the design rows (B_i is linear in L); keeping it costs one in the primal form, where
+B_i are carried between rounds: the next round would combine the combination again, and a streak of
+kept steps compounds its rounding by up to beta a step. F still never increases. ``tol`` watches the
+plain round's move ||W(Y_t) - W(X_(t-1))||, the test of a fixed point of the alternation, and the
+round that meets it returns Y_t, not a step past it. (An earlier attempt that watched the move to
+Z_t took 72 rounds instead of 54 on the bench's quadratic problem: the steps past a round move W
+further by design.) On bench/bench_learning.py's planted data (1,000 objects x 8 views) it took the
+quadratic design from 54 rounds to 26 and the linear one from 255 to 88; the quadratic answer is as
+far from a much longer fit (400 rounds towards tol = 1e-7) as the plain one (||W - W_long|| /
+||W_long|| = 8.0e-3 against 7.9e-3). It does not always shorten a fit. Where plain alternation
+creeps along a valley of F and stops on the rule because each round moves W little (small planted
+problems with a shared basis), extrapolation keeps descending the valley and can take more rounds to
+a lower F: 270 rounds to F 0.817 against 35 to 0.823 on the bench's data for 50 objects (quadratic,
+K = 4: 400 views for p K = 1,300 unknowns per output). That is the regime of the "Stopping and
+convergence" section, fewer label values than basis entries, where the penalties alone choose among
 near-interpolants. Hence the default (``extrapolate`` None): on where the L step is over-determined,
 N >= p K weighted views (the bench's 8,000 views against 2,600 and 200 unknowns), off below it. The
 paper-sized knowledge bases, the shipped model and every fit of docs/learning.md's evaluation
@@ -1514,9 +1516,16 @@ def _rounds_primal(
         converged = changes[-1] <= hp.tol
         if hp.extrapolate and it > 0 and not converged:
             # (the first round starts from the SVD start, not from a round's end: no direction yet)
-            step = _extrapolate(prob, hp, beta, (L_new, codes_new, Bw_new), (L, codes, Bw))
-            if step[3] < F_new:  # (False for a NaN)
-                L_new, codes_new, Bw_new, F_new = step
+            L_e, codes_e, Bw_e, F_e = _extrapolate(prob, hp, beta, (L_new, codes_new, Bw_new), (L, codes, Bw))
+            if F_e < F_new:  # (False for a NaN)
+                # The combined Bw only screens Z_t. Kept, Z_t starts the next round, and a Bw combined
+                # from it carries its rounding on times beta: a streak of kept steps compounds it (9 at
+                # beta up to 8 put 3e-11 into Bw, and the next S step, exact for that Bw, raised the
+                # true F by 5e-11). Computed from L, the kept point's Bw and F are those of its L.
+                Bw_e = _code_design(prob, L_e)
+                F_e = _penalised(prob, Bw_e, L_e, codes_e, hp.mu, hp.lam)
+            if F_e < F_new:
+                L_new, codes_new, Bw_new, F_new = L_e, codes_e, Bw_e, F_e
                 beta = min(beta * _EXTRAPOLATION_GROW, _EXTRAPOLATION_MAX)
             else:
                 beta *= _EXTRAPOLATION_SHRINK
@@ -1537,7 +1546,9 @@ def _extrapolate(
     """(L, codes, Bw, F) at end + beta (end - start), balanced.
 
     Bw is linear in L and the balance scales L's columns, so Bw at the new point is the same
-    combination of the two Bw, its columns scaled alike: no pass over the design rows.
+    combination of the two Bw, its columns scaled alike: no pass over the design rows. Its error is
+    start's error times beta plus rounding, so F is for the test only: ``_rounds_primal`` recomputes
+    Bw and F from L for a point it keeps.
     """
     (L1, c1, B1), (L0, c0, B0) = end, start
     L = L1 + beta * (L1 - L0)

@@ -317,6 +317,21 @@ def test_lasso_descent_alone_converges_from_a_wrong_support() -> None:
     k_fraction=1.0,
     extrapolate=False,
 )
+# found by hypothesis: nine extrapolated steps kept in a row (primal form) each combined its Bw from the last
+# one's, compounding rounding by up to beta = 8 a step to 3e-11, and the next S step, exact for that
+# Bw, raised the true F by 5e-11 (relative 2.3e-11)
+@example(
+    seed=1388,
+    n_tasks=2,
+    n_views=1,
+    m_x=1,
+    m_y=1,
+    design="constant",
+    log_mu=0.0,
+    log_lam=0.0,
+    k_fraction=0.0,
+    extrapolate=None,
+)
 @given(
     seed=st.integers(0, 2**32 - 1),
     n_tasks=st.integers(2, 5),
