@@ -198,10 +198,14 @@ def _thinned_nonzero(
 
 @njit(cache=True, nogil=True)
 def _middle_pair(values: NDArray[np.float32]) -> tuple[np.float32, np.float32]:  # pragma: no cover
-    """The two middle order statistics of ``values`` (the same one twice for an odd count)."""
-    ordered = np.sort(values)
-    n = len(ordered)
-    return ordered[(n - 1) // 2], ordered[n // 2]
+    """The two middle order statistics of ``values`` (the same one twice for an odd count), by
+    selection: a full sort was most of a background fit's time."""
+    n = len(values)
+    ordered = np.partition(values, n // 2)
+    high = ordered[n // 2]
+    if n % 2:
+        return high, high
+    return ordered[: n // 2].max(), high
 
 
 @njit(cache=True, nogil=True)
@@ -293,8 +297,9 @@ def _fit_kernel(
         for k in range(n):
             if not keep[k]:
                 continue
+            # the lower triangle, all the Cholesky solve reads
             for a in range(6):
-                for b in range(6):
+                for b in range(a + 1):
                     normal[a, b] += A[k, a] * A[k, b]
                 for c in range(3):
                     rhs[a, c] += A[k, a] * samples[k, c]
