@@ -70,19 +70,20 @@ def _outer_contour(field_: NDArray[np.float32], level: float, bbox: tuple[int, i
     x0, y0 = max(0, x - 4), max(0, y - 4)
     x1, y1 = min(w, x + bw + 4), min(h, y + bh + 4)
     crop = np.pad(field_[y0:y1, x0:x1], 1)  # closes contours that reach the crop's edge
-    gen = contourpy.contour_generator(
-        np.arange(x0 - 1, x1 + 1, dtype=np.float64),
-        np.arange(y0 - 1, y1 + 1, dtype=np.float64),
-        crop,
-        line_type="Separate",
+    # 2-D float64 coordinates and values, which contourpy works in: given 1-D coordinates and a float32
+    # field it converts them itself, at 0.66 against 0.20 ms for a 210 x 180 crop (the same contour)
+    us, vs = np.meshgrid(
+        np.arange(x0 - 1, x1 + 1, dtype=np.float64), np.arange(y0 - 1, y1 + 1, dtype=np.float64)
     )
+    gen = contourpy.contour_generator(us, vs, crop.astype(np.float64), line_type="Separate")
     lines = gen.lines(level)
     if not lines:
         raise InvalidInputError("the segmentation has no outline")
     # holes are filled, so the outer contour is the one enclosing the most area
     best = max(lines, key=lambda line: abs(polygon_area(np.asarray(line, dtype=np.float64))))
     ring = np.asarray(best, dtype=np.float64)
-    if np.allclose(ring[0], ring[-1]):
+    # np.allclose's test on the two points, without its 0.1 ms of array machinery
+    if all(abs(a - b) <= 1e-8 + 1e-5 * abs(b) for a, b in zip(ring[0], ring[-1], strict=True)):
         ring = ring[:-1]
     return ring
 
