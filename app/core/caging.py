@@ -702,7 +702,9 @@ def basin_section(basin: Basin, grid: Grid, landscape: FloatArray, tolerance: fl
     # sigma* elsewhere
     outside = np.where(np.isfinite(g) & (g > sigma), g, sigma + max(tolerance, grid.dx + grid.dy))
     field_ = np.where(mask, g, outside)
-    generator = contourpy.contour_generator(grid.xs, thetas, field_.T, fill_type="OuterOffset")
+    # 2-D contiguous input, which contourpy works in (it converts 1-D coordinates itself, slowly)
+    xs, ts = np.meshgrid(grid.xs, thetas)
+    generator = contourpy.contour_generator(xs, ts, np.ascontiguousarray(field_.T), fill_type="OuterOffset")
     filled = generator.filled(float(field_.min()) - 1.0, sigma)
     # OuterOffset fill type: a list of point arrays and a list of ring offsets, never None
     points = cast(list[FloatArray], filled[0])
