@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 from functools import lru_cache, partial
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -349,8 +350,7 @@ def _percentile_near_top(sample: FloatImage, q: float) -> float:
 
     The percentile interpolates between the order statistics ``lo = floor(v)`` and ``lo + 1``, with
     ``v = (n - 1) q / 100``. Those two are found among the values at or above a level that a strided
-    subsample puts just below them; ``np.quantile`` of the pair at ``v - lo`` is then numpy's own
-    interpolation with the same weight."""
+    subsample puts just below them, and ``_numpy_lerp`` interpolates them as numpy does."""
     flat = np.ravel(sample)
     n = flat.size
     virtual = (n - 1) * (q / 100)
@@ -365,10 +365,21 @@ def _percentile_near_top(sample: FloatImage, q: float) -> float:
         top = flat[flat >= level]
         if top.size >= above:
             top.sort()
-            pair = top[[top.size - above, top.size - above + (hi - lo)]]
-            return float(np.quantile(pair, virtual - lo))
+            return _numpy_lerp(top[top.size - above], top[top.size - above + (hi - lo)], virtual - lo)
     ordered = np.partition(flat, [lo, hi])
-    return float(np.quantile(ordered[[lo, hi]], virtual - lo))
+    return _numpy_lerp(ordered[lo], ordered[hi], virtual - lo)
+
+
+def _numpy_lerp(a: np.floating[Any], b: np.floating[Any], t: float) -> float:
+    """numpy's quantile interpolation between two values of an array (``_lerp`` in numpy/lib/
+    _function_base_impl.py), in their dtype: the weight is a Python float, which numpy casts to the
+    values' type, and from t = 0.5 on it counts back from ``b``. ``np.quantile`` on the pair took
+    0.18 ms of Python for these few operations."""
+    kind = type(a)
+    diff = b - a
+    if t >= 0.5:
+        return float(b - diff * kind(1.0 - t))
+    return float(a + diff * kind(t))
 
 
 def _otsu(values: FloatImage) -> float:
