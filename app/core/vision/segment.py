@@ -455,25 +455,33 @@ class _Component:
     area: int
     bbox: tuple[int, int, int, int]
     touches_border: bool
+    meets_ignore: bool = False  # has a pixel in ``_components``' ``ignore`` mask
 
 
 @njit(cache=True, nogil=True)
-def _component_stats(labels: NDArray[np.int32], count: int) -> NDArray[np.int64]:  # pragma: no cover
+def _component_stats(
+    labels: NDArray[np.int32], count: int, ignore: BoolArray
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
     # areas and boxes in one pass over the labels: cv2.connectedComponentsWithStats computes them about
     # five times as slowly as its labels alone (0.35 against 0.07 ms on a 320 x 240 working image, one
-    # thread), and bincount plus ndimage.find_objects took 0.33 ms
-    stats = np.empty((count, 5), dtype=np.int64)  # x0, y0, x1, y1 (inclusive), area
+    # thread), and bincount plus ndimage.find_objects took 0.33 ms; the labels meeting ``ignore`` (an
+    # empty array for none) in the same pass, where bincount of labels[ignore] took 0.26 ms
+    stats = np.empty((count, 6), dtype=np.int64)  # x0, y0, x1, y1 (inclusive), area, meets ignore
     for k in range(count):
         stats[k, 0] = labels.shape[1]
         stats[k, 1] = labels.shape[0]
         stats[k, 2] = -1
         stats[k, 3] = -1
         stats[k, 4] = 0
+        stats[k, 5] = 0
+    check = ignore.shape == labels.shape
     for i in range(labels.shape[0]):
         for j in range(labels.shape[1]):
             k = labels[i, j]
             if k == 0:
                 continue
+            if check and ignore[i, j]:
+                stats[k, 5] = 1
             if j < stats[k, 0]:
                 stats[k, 0] = j
             if j > stats[k, 2]:
@@ -485,20 +493,23 @@ def _component_stats(labels: NDArray[np.int32], count: int) -> NDArray[np.int64]
     return stats
 
 
-def _components(candidate: BoolArray) -> tuple[NDArray[np.int32], list[_Component]]:
+def _components(
+    candidate: BoolArray, ignore: BoolArray | None = None
+) -> tuple[NDArray[np.int32], list[_Component]]:
     """The 8-connected components, largest first: the labels of ``cv2.connectedComponentsWithStats``
-    with its areas and boxes."""
+    with its areas and boxes, and whether each meets ``ignore``."""
     import cv2
 
     h, w = candidate.shape
     count, labels = cv2.connectedComponents(np.asarray(candidate, dtype=bool).view(np.uint8), connectivity=8)
-    stats = _component_stats(labels, count)
+    none = np.zeros((0, 0), dtype=bool)
+    stats = _component_stats(labels, count, none if ignore is None else np.ascontiguousarray(ignore, bool))
     comps = []
     for k in range(1, count):
-        x, y, x1, y1, area = (int(v) for v in stats[k])
+        x, y, x1, y1, area, meets = (int(v) for v in stats[k])
         cw, ch = x1 - x + 1, y1 - y + 1
         touches = x == 0 or y == 0 or x1 == w - 1 or y1 == h - 1
-        comps.append(_Component(k, area, (x, y, cw, ch), touches))
+        comps.append(_Component(k, area, (x, y, cw, ch), touches, bool(meets)))
     comps.sort(key=lambda c: -c.area)
     return labels, comps
 
@@ -530,19 +541,13 @@ def _pick(
     not an object; components meeting ``ignore`` (a surface's own edge) are surface features.
     """
     h, w = candidate.shape
-    labels, comps = _components(candidate)
+    labels, comps = _components(candidate, ignore)
     noise = max(4, int(2e-4 * h * w))
-    # labels meeting the surface's edge, found once rather than per component
-    ignored = (
-        set(np.flatnonzero(np.bincount(labels[ignore], minlength=1)).tolist())
-        if ignore is not None
-        else set()
-    )
     surface: BoolArray | None = None
     surface_filled: BoolArray | None = None
     objects: list[_Component] = []
     for c in comps:
-        if c.area < noise or c.label in ignored:
+        if c.area < noise or c.meets_ignore:
             continue
         if c.touches_border and c.bbox[2] * c.bbox[3] > SURFACE_FRACTION * h * w:
             region = labels == c.label
@@ -712,7 +717,7 @@ def compile_kernels() -> None:
     where = np.ones((4, 4), dtype=bool)
     _fit_surface_where(lab, where).distance(lab, Polarity.AUTO, 4, 4)
     _otsu_level(np.zeros(4, dtype=np.float32), np.float32(1.0))
-    _component_stats(np.zeros((4, 4), dtype=np.int32), 1)
+    _component_stats(np.zeros((4, 4), dtype=np.int32), 1, np.zeros((4, 4), dtype=bool))
 
 
 def segment(

@@ -189,7 +189,8 @@ def test_components_are_opencvs_with_their_stats(
     seed: int, h: int, w: int, density: float, blur: float
 ) -> None:
     """The components (labels, areas, boxes, border contact) equal cv2.connectedComponentsWithStats',
-    on speckle and on blobs (the speckle smoothed and thresholded)."""
+    on speckle and on blobs (the speckle smoothed and thresholded); those meeting a random ``ignore``
+    mask are the labels under it."""
     from app.core.vision.segment import _components
 
     rng = np.random.default_rng(seed)
@@ -197,8 +198,11 @@ def test_components_are_opencvs_with_their_stats(
     if blur > 0.5:
         raw = cv2.GaussianBlur(raw.astype(np.float32), (0, 0), blur) > 0.5 * density
     count, labels, stats, _ = cv2.connectedComponentsWithStats(raw.astype(np.uint8), connectivity=8)
-    got_labels, comps = _components(raw)
+    ignore = rng.random((h, w)) < 0.01
+    got_labels, comps = _components(raw, ignore)
     np.testing.assert_array_equal(got_labels, labels)
+    assert {c.label for c in comps if c.meets_ignore} == set(labels[ignore].tolist()) - {0}
+    assert not any(c.meets_ignore for c in _components(raw)[1])
     assert sorted(c.label for c in comps) == list(range(1, count))
     assert [c.area for c in comps] == sorted((c.area for c in comps), reverse=True)
     for c in comps:
