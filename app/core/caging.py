@@ -54,7 +54,7 @@ __all__ = [
 DEFAULT_GRID = (81, 81, 180)
 DEFAULT_CELL_BUDGET = 4_000_000
 DEFAULT_CELLS_ACROSS = 8
-# about 40 bytes a cell at the peak: 20 million cells stay under 1 GiB
+# 12-15 bytes a cell at the peak (bench/bench_caging.py): 20 million cells stay well under 1 GiB
 DEFAULT_MAX_CELLS = 20_000_000
 
 STOP_PASS, STOP_ESCAPE, STOP_ENCLOSED = 0, 1, 2
@@ -159,7 +159,7 @@ def make_grid(
 
 
 # ---------------------------------------------------------------------------------------------------
-# compiled kernels: neighbourhood scan and priority floods over the flattened (nx, ny, nt) grid
+# compiled kernels: the minima scan and the priority floods over the flattened (nx, ny, nt) grid
 
 
 @numba.njit(cache=True, nogil=True)
