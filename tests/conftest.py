@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import json
+import os
 from functools import cache
 from pathlib import Path
 
 import numpy as np
+
+# The tests' in-process apps skip the worker warm-up, whose background caging would make /readyz
+# answer 503 for the first second of every app (tests/api/test_warmup.py tests it). Live servers
+# (tests/live.py) get no CAGENET_ variable from here and warm up as a deployment does.
+os.environ.setdefault("CAGENET_WARM_UP", "false")
 
 from app.core.caging import CagingResult, caging_set
 

@@ -19,6 +19,7 @@ from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 
+import httpx
 import pytest
 
 from app.client import CagenetClient, CagenetConnectionError
@@ -100,6 +101,21 @@ def start_cli(args: Sequence[str], env: dict[str, str], log: Path) -> subprocess
         )
 
 
+def _wait_for_every_worker(url: str, deadline: float, in_a_row: int = 12) -> None:
+    """Until ``in_a_row`` fresh connections in a row find /readyz ready: each worker warms up on its
+    own, and the kernel spreads new connections over the workers (SO_REUSEPORT), so a run of ready
+    answers on new connections has met every worker."""
+    streak = 0
+    while streak < in_a_row and time.monotonic() < deadline:
+        try:
+            ready = httpx.get(f"{url}/readyz", timeout=5.0).status_code == 200
+        except httpx.TransportError:
+            ready = False
+        streak = streak + 1 if ready else 0
+        if not ready:
+            time.sleep(0.1)
+
+
 @contextmanager
 def live_server(
     folder: Path,
@@ -142,6 +158,8 @@ def live_server(
             if process.poll() is not None and "in use" in server.log_tail():
                 continue
             assert process.poll() is None, f"the server exited ({process.returncode}):\n{server.log_tail()}"
+            if workers > 1 and time.monotonic() < deadline:
+                _wait_for_every_worker(server.url, deadline)
             assert time.monotonic() < deadline, f"not ready in {START_TIMEOUT_S} s:\n{server.log_tail()}"
             yield server
             return

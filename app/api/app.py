@@ -7,6 +7,7 @@ import logging
 import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,7 @@ from app.api.schemas import CageJsonRequest, ObjectUpload
 from app.api.settings import Settings
 from app.api.state import ServiceState
 from app.api.timeouts import install_body_timeout
+from app.api.warmup import WarmUp, warm_up_kernels
 
 __all__ = ["create_app", "static_dir"]
 
@@ -183,6 +185,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         gc.freeze()
         if state.heap.enabled:  # freed memory stays for the next request; idle trims give it back
             keep_freed_heap()
+        if state.settings.warm_up:
+            state.warm_up = WarmUp(partial(warm_up_kernels, state.predictors.get, state.settings.grid))
+            state.warm_up.start()
         try:
             yield
         finally:

@@ -81,6 +81,11 @@ class Settings(BaseSettings):
         description="once a worker has been idle this many seconds, malloc_trim (glibc: freed heap back "
         "to the system), at most once per this interval; 0 turns it off",
     )
+    warm_up: bool = Field(
+        True,
+        description="before /readyz says ready, each worker cages a small image once, so that its first "
+        "request does not pay for loading (or compiling) the numba kernels",
+    )
     compute_slots: int = Field(
         2,
         ge=1,

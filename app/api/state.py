@@ -17,6 +17,7 @@ from app.api.metrics import Metrics
 from app.api.predictors import PredictorCache
 from app.api.results import ResultCache
 from app.api.settings import Settings
+from app.api.warmup import WarmUp
 from app.store import ModelStore, ObjectStore
 
 __all__ = ["ServiceState", "service_state"]
@@ -34,6 +35,7 @@ class ServiceState:
     jobs: JobRegistry
     metrics: Metrics
     heap: HeapTrimmer = field(default_factory=lambda: HeapTrimmer(0.0))
+    warm_up: WarmUp | None = None  # started by the app's lifespan when settings.warm_up
     # uploaded objects labelled by this worker: name -> (sha256 of the file, summary of its views)
     labelled: dict[str, tuple[str, list[dict[str, Any]]]] = field(default_factory=dict)
     labelled_lock: threading.Lock = field(default_factory=threading.Lock)

@@ -240,9 +240,10 @@ def test_results_are_kept_and_drawn(client: CagenetClient) -> None:
     assert (unknown.value.status, unknown.value.slug) == (404, "unknown-result")
 
 
-def test_system_endpoints(client: CagenetClient) -> None:
+def test_system_endpoints(client: CagenetClient, live: LiveServer) -> None:
     assert client.health() == {"status": "ok"}
-    assert client.ready()["ready"] is True
+    assert client.ready()["ready"] is True  # after the warm-up, which live_server waited for
+    assert "warm-up failed" not in live.log.read_text(errors="replace")
     info = client.info()
     assert info["api_version"] == "1" and info["auth_required_for_writes"] is False
     assert "cagenet_http_requests_total" in client.metrics()

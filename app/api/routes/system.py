@@ -23,13 +23,16 @@ def healthz() -> dict[str, str]:
 @router.get(
     "/readyz",
     response_model=Readiness,
-    responses={503: {"model": Readiness, "description": "no model can be served"}},
-    summary="A model is loaded and predictions can be served",
+    responses={503: {"model": Readiness, "description": "no model can be served, or still warming up"}},
+    summary="A model is loaded, the worker has warmed up, and predictions can be served",
 )
 def readyz(request: Request) -> Any:
-    r = service_state(request).predictors.readiness()
+    state = service_state(request)
+    r = state.predictors.readiness()
     body = {"ready": r.ready, "model_version": r.version, "detail": r.detail}
-    return body if r.ready else JSONResponse(body, status_code=503)
+    if r.ready and state.warm_up is not None and state.warm_up.pending:
+        body |= {"ready": False, "detail": "warming up: a first caging loads the compiled kernels"}
+    return body if body["ready"] else JSONResponse(body, status_code=503)
 
 
 @router.get(
