@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -214,6 +215,33 @@ def _median32(values: NDArray[np.float32]) -> float:  # pragma: no cover - compi
     """``np.median`` of float32 values: the middle pair's mean in float32."""
     lo, hi = _middle_pair(values)
     return float((lo + hi) / np.float32(2.0)) if lo != hi else float(lo)
+
+
+def _median_where(values: FloatImage, where: BoolArray) -> float:
+    """``float(np.median(values[where]))`` for float32 ``values``: the pixels gathered by a compiled
+    loop (a boolean-indexed copy and np.median took 1.3 ms on a 600 x 400 crop), their middle pair
+    selected by numpy's own partition (numba's took 1.4 ms for 96,000 values, numpy's 0.08)."""
+    picked = _gathered(np.ascontiguousarray(values, dtype=np.float32), np.ascontiguousarray(where))
+    n = picked.size
+    if n == 0:
+        return math.nan
+    part = np.partition(picked, n // 2)
+    high = part[n // 2]
+    low = part[: n // 2].max() if n % 2 == 0 else high
+    # np.median's mean of the pair, in float32
+    return float((low + high) / np.float32(2.0)) if low != high else float(low)
+
+
+@njit(cache=True, nogil=True)
+def _gathered(values: FloatImage, where: BoolArray) -> FloatImage:  # pragma: no cover - compiled
+    picked = np.empty(values.size, dtype=np.float32)
+    count = 0
+    for i in range(values.shape[0]):
+        for j in range(values.shape[1]):
+            if where[i, j]:
+                picked[count] = values[i, j]
+                count += 1
+    return picked[:count]
 
 
 @njit(cache=True, nogil=True)
@@ -717,6 +745,7 @@ def compile_kernels() -> None:
     where = np.ones((4, 4), dtype=bool)
     _fit_surface_where(lab, where).distance(lab, Polarity.AUTO, 4, 4)
     _otsu_level(np.zeros(4, dtype=np.float32), np.float32(1.0))
+    _gathered(np.zeros((4, 4), dtype=np.float32), where)
     _component_stats(np.zeros((4, 4), dtype=np.int32), 1, np.zeros((4, 4), dtype=bool))
 
 
@@ -846,7 +875,7 @@ def segment(
         obj_c[: part.shape[0], : part.shape[1]] = part
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         core = cv2.erode(obj_c.astype(np.uint8), kernel, iterations=1 + f) > 0
-        inside = float(np.median(dist_c[core])) if core.any() else float(np.median(dist_c[obj_c]))
+        inside = _median_where(dist_c, core) if core.any() else _median_where(dist_c, obj_c)
         level = max(threshold, 0.5 * inside)
         # hysteresis: what clears the half-contrast level and connects to the core, within reach of the
         # coarse mask; thin parts (spikes, handles) the coarse detection cut off grow back this way
@@ -860,7 +889,9 @@ def segment(
         near = (cv2.dilate(relocated.astype(np.uint8), kernel, iterations=2) > 0) & ~(
             cv2.erode(relocated.astype(np.uint8), kernel, iterations=2) > 0
         )
-        edge_c = np.where(near, dist_c, np.where(relocated, 2 * level + 1, 0)).astype(np.float32)
+        # in float32 from the start: nested np.where in float64 and a cast made three crop-sized arrays
+        edge_c = np.where(relocated, np.float32(2 * level + 1), np.float32(0.0))
+        np.copyto(edge_c, dist_c, where=near)
         obj = np.zeros((rh, rw), dtype=bool)
         obj[r0:r1, c0:c1] = relocated
         edge = np.zeros((rh, rw), dtype=np.float32)

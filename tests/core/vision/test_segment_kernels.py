@@ -2,7 +2,8 @@
 
 Each replaced a call that was a large share of ``segment``'s time (bench/bench_vision.py); each must
 give what that call gave, to the bit where the replacement claims it (the percentile, Otsu's level,
-the thinned pixel list) and to rounding where the arithmetic is reordered (the background fit).
+the thinned pixel list, the masked median) and to rounding where the arithmetic is reordered (the
+background fit).
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from app.core.vision.segment import (
     _distance_kernel,
     _fill_holes,
     _fit_kernel,
+    _gathered,
+    _median_where,
     _otsu_level,
     _percentile_near_top,
     _thinned_nonzero,
@@ -74,6 +77,25 @@ def test_otsu_level_is_opencvs(seed: int, n: int, zeros: float, ties: bool, bimo
     scaled = np.clip(values * (255.0 / top), 0, 255).astype(np.uint8)
     expected, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     assert _otsu_level(values, np.float32(255.0 / top)) == int(expected)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 4_000),
+    zeros=st.sampled_from([0.0, 0.5, 0.99, 1.0]),
+    ties=st.booleans(),
+    density=st.sampled_from([0.001, 0.3, 1.0]),
+)
+def test_median_where_is_numpys_to_the_bit(
+    seed: int, n: int, zeros: float, ties: bool, density: float
+) -> None:
+    """np.median(values[where]) of float32 values (odd and even counts, ties, zeros)."""
+    values = _values(seed, n, zeros, ties).reshape(1, -1)
+    where = np.random.default_rng(seed + 2).random(values.shape) < density
+    where[0, 0] = True
+    expected = float(np.median(values[where]))
+    assert np.float64(_median_where(values, where)).tobytes() == np.float64(expected).tobytes()
 
 
 @settings(max_examples=200, deadline=None)
@@ -180,6 +202,7 @@ def test_compile_kernels_compiles_what_a_board_photo_needs() -> None:
         "_fit_kernel": _fit_kernel,
         "_thinned_nonzero": _thinned_nonzero,
         "_otsu_level": _otsu_level,
+        "_gathered": _gathered,
         "_component_stats": _component_stats,
         "_distance_kernel": _distance_kernel,
     }
