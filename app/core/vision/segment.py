@@ -217,6 +217,24 @@ def _median32(values: NDArray[np.float32]) -> float:  # pragma: no cover - compi
     return float((lo + hi) / np.float32(2.0)) if lo != hi else float(lo)
 
 
+@njit(cache=True, nogil=True)
+def _meeting(labels: NDArray[np.int32], count: int, seeds: BoolArray) -> BoolArray:  # pragma: no cover
+    """The pixels of the components (label > 0) that have a pixel in ``seeds``: two passes over the
+    labels instead of a bincount of ``labels[seeds]`` and a gather by label (0.5 ms on a 600 x 400
+    crop)."""
+    hit = np.zeros(count, dtype=np.bool_)
+    for i in range(labels.shape[0]):
+        for j in range(labels.shape[1]):
+            if seeds[i, j]:
+                hit[labels[i, j]] = True
+    hit[0] = False
+    out = np.empty(labels.shape, dtype=np.bool_)
+    for i in range(labels.shape[0]):
+        for j in range(labels.shape[1]):
+            out[i, j] = hit[labels[i, j]]
+    return out
+
+
 def _median_where(values: FloatImage, where: BoolArray) -> float:
     """``float(np.median(values[where]))`` for float32 ``values``: the pixels gathered by a compiled
     loop (a boolean-indexed copy and np.median took 1.3 ms on a 600 x 400 crop), their middle pair
@@ -746,6 +764,7 @@ def compile_kernels() -> None:
     _fit_surface_where(lab, where).distance(lab, Polarity.AUTO, 4, 4)
     _otsu_level(np.zeros(4, dtype=np.float32), np.float32(1.0))
     _gathered(np.zeros((4, 4), dtype=np.float32), where)
+    _meeting(np.zeros((4, 4), dtype=np.int32), 1, where)
     _component_stats(np.zeros((4, 4), dtype=np.int32), 1, np.zeros((4, 4), dtype=bool))
 
 
@@ -880,10 +899,10 @@ def segment(
         # hysteresis: what clears the half-contrast level and connects to the core, within reach of the
         # coarse mask; thin parts (spikes, handles) the coarse detection cut off grow back this way
         band = cv2.dilate(obj_c.astype(np.uint8), kernel, iterations=2 + 3 * f) > 0
-        _, labels = cv2.connectedComponents(((dist_c > level) & band | core).astype(np.uint8), connectivity=8)
-        attached = np.bincount(labels[core], minlength=labels.max() + 1) > 0
-        attached[0] = False
-        relocated = _fill_holes(attached[labels])
+        count, labels = cv2.connectedComponents(
+            ((dist_c > level) & band | core).astype(np.uint8), connectivity=8
+        )
+        relocated = _fill_holes(_meeting(labels, count, np.ascontiguousarray(core)))
         if not relocated.any():
             relocated = core
         near = (cv2.dilate(relocated.astype(np.uint8), kernel, iterations=2) > 0) & ~(

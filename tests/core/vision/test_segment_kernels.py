@@ -24,6 +24,7 @@ from app.core.vision.segment import (
     _fit_kernel,
     _gathered,
     _median_where,
+    _meeting,
     _otsu_level,
     _percentile_near_top,
     _thinned_nonzero,
@@ -77,6 +78,20 @@ def test_otsu_level_is_opencvs(seed: int, n: int, zeros: float, ties: bool, bimo
     scaled = np.clip(values * (255.0 / top), 0, 255).astype(np.uint8)
     expected, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     assert _otsu_level(values, np.float32(255.0 / top)) == int(expected)
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), density=st.floats(0.05, 0.9), seeds=st.floats(0.0, 0.05))
+def test_meeting_is_the_bincount_of_the_labels_under_the_seeds(
+    seed: int, density: float, seeds: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    h, w = rng.integers(1, 80, size=2)
+    count, labels = cv2.connectedComponents((rng.random((h, w)) < density).astype(np.uint8), connectivity=8)
+    under = rng.random((h, w)) < seeds
+    attached = np.bincount(labels[under], minlength=count) > 0
+    attached[0] = False
+    np.testing.assert_array_equal(_meeting(labels, count, under), attached[labels])
 
 
 @settings(max_examples=300, deadline=None)
@@ -203,6 +218,7 @@ def test_compile_kernels_compiles_what_a_board_photo_needs() -> None:
         "_thinned_nonzero": _thinned_nonzero,
         "_otsu_level": _otsu_level,
         "_gathered": _gathered,
+        "_meeting": _meeting,
         "_component_stats": _component_stats,
         "_distance_kernel": _distance_kernel,
     }
