@@ -162,6 +162,14 @@ def make_grid(
 # compiled kernels: the minima scan and the priority floods over the flattened (nx, ny, nt) grid
 
 
+@numba.njit(cache=True, inline="always")
+def _wrapped(it: int, nt: int) -> int:
+    """A theta index one step past either end, wrapped around (theta is periodic)."""
+    if it < 0:
+        return it + nt
+    return it - nt if it >= nt else it
+
+
 @numba.njit(cache=True, nogil=True)
 def _is_exit(G: NDArray[np.float64], ix: int, iy: int, it: int) -> bool:
     """A cell on the x/y domain edge or next to an infeasible one (26-neighbourhood, theta periodic)."""
@@ -171,12 +179,7 @@ def _is_exit(G: NDArray[np.float64], ix: int, iy: int, it: int) -> bool:
     for jx in range(ix - 1, ix + 2):
         for jy in range(iy - 1, iy + 2):
             for dt in range(-1, 2):
-                jt = it + dt
-                if jt < 0:
-                    jt += nt
-                elif jt >= nt:
-                    jt -= nt
-                if not math.isfinite(G[jx, jy, jt]):
+                if not math.isfinite(G[jx, jy, _wrapped(it + dt, nt)]):
                     return True
     return False
 
@@ -189,12 +192,7 @@ def _no_lower_neighbour(G: NDArray[np.float64], ix: int, iy: int, it: int) -> bo
     for jx in range(max(ix - 1, 0), min(ix + 2, nx)):
         for jy in range(max(iy - 1, 0), min(iy + 2, ny)):
             for dt in range(-1, 2):
-                jt = it + dt
-                if jt < 0:
-                    jt += nt
-                elif jt >= nt:
-                    jt -= nt
-                if G[jx, jy, jt] < v:
+                if G[jx, jy, _wrapped(it + dt, nt)] < v:
                     return False
     return True
 
@@ -369,12 +367,7 @@ def _flood_one(
             for b in range(-1, 2):
                 row = (ix + a) * sx + (iy + b) * sy
                 for c in range(-1, 2):
-                    jt = it + c
-                    if jt < 0:
-                        jt += nt
-                    elif jt >= nt:
-                        jt -= nt
-                    nb = row + jt
+                    nb = row + _wrapped(it + c, nt)
                     mark = stamp[nb]
                     if (mark & ~_CLAIMED) == fid:
                         continue
