@@ -204,17 +204,28 @@ def run(
 
 
 def spread_over_two_workers(server: Server, png: bytes, methods: list[Method], count: int) -> None:
-    """``count`` POSTs, half through each worker (two connections held by different workers, one
-    request in flight on each), so that the memory measured after them is of two warm workers. New
-    connections alone do not ensure it: the kernel often hands all 8 of a cell to one worker, and
-    the other, which never served, sits at ~200 MB against ~300 and shows as growth once it does."""
-    with clients_on_two_workers(server.live) as pair, ThreadPoolExecutor(2) as pool:
+    """``count`` POSTs, half through each worker, two in flight on each (two pairs of connections held
+    by different workers), so that the memory measured after them is of two warm workers that have
+    run two computations at once, as their two compute slots do under the later load.
+
+    New connections alone do not ensure it: the kernel often hands all 8 of a cell to one worker, and
+    the other, which never served, sits at ~200 MB against ~300 and shows as growth once it does. One
+    request at a time on each was not enough either: both workers then rose by 25-40 MB at the first
+    cell at concurrency 8 and stayed there for the rest of the 2,000 requests (the high-water mark of
+    two computations at once, not growth), which put the 2,000 at +57 to +69 MB over the 100 in three
+    runs of 2026-12-25, with the same plateau from the cells to the end."""
+    with (
+        clients_on_two_workers(server.live) as first,
+        clients_on_two_workers(server.live) as second,
+        ThreadPoolExecutor(4) as pool,
+    ):
+        clients = [*first, *second]
 
         def send(which: int) -> None:
-            for i in range(which, count, 2):
-                pair[which].cage_image(png, mm_per_px=MM_PER_PX, method=methods[i % len(methods)])
+            for i in range(which, count, len(clients)):
+                clients[which].cage_image(png, mm_per_px=MM_PER_PX, method=methods[i % len(methods)])
 
-        list(pool.map(send, (0, 1)))
+        list(pool.map(send, range(len(clients))))
     server.requests += count
 
 
