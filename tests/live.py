@@ -26,7 +26,9 @@ from app.client import CagenetClient, CagenetConnectionError
 from tests.measure import children
 
 ROOT = Path(__file__).resolve().parents[1]
-START_TIMEOUT_S = 90.0
+# a bound, not the usual time (2-5 s): with an empty numba cache each worker's warm-up compiles the
+# kernels before /readyz says ready, 47 s alone in a fresh install and more beside a running suite
+START_TIMEOUT_S = 240.0
 
 __all__ = [
     "ROOT",
