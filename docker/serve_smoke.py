@@ -1,8 +1,8 @@
 """Smoke test of `cagenet serve`: start it on a free loopback port, wait until ready, compute one
 caging set from a polygon and one from an image over HTTP, stop it. Run by the image at build time
-and by tests/test_packaging.py. At build time it also fills the image's numba cache: the image
-request compiles the vision kernels, which a container's first photo would otherwise pay for
-(about 8 s)."""
+and by tests/test_packaging.py. At build time it also fills the image's numba cache: the workers'
+warm-up and the image request compile the vision and caging kernels, which a container's start
+would otherwise pay for (about 40 s)."""
 
 from __future__ import annotations
 
@@ -16,24 +16,14 @@ import time
 import urllib.request
 from pathlib import Path
 
+from app.api.warmup import WARM_UP_MM_PER_PX, warm_up_image
+
 
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port: int = s.getsockname()[1]
         return port
-
-
-def _square_png() -> bytes:
-    """A dark 80 px square (40 mm at 0.5 mm/px) on a light, slightly noisy background, 320 x 240."""
-    import cv2
-    import numpy as np
-
-    image = np.random.default_rng(0).normal(200, 2, (240, 320, 3)).clip(0, 255).astype(np.uint8)
-    cv2.rectangle(image, (120, 80), (199, 159), (40, 50, 60), thickness=-1)
-    ok, png = cv2.imencode(".png", image)
-    assert ok
-    return bytes(png.tobytes())
 
 
 def _form(boundary: str, fields: dict[str, bytes], upload: tuple[str, str, bytes]) -> bytes:
@@ -63,7 +53,8 @@ def main() -> int:
     server = subprocess.Popen([str(exe), "serve", "--log-level", "warning"], env=env)
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 120
+        # the workers' warm-up compiles the kernels before /readyz says ready: 47 s on a 2-core machine
+        deadline = time.monotonic() + 300
         while True:
             try:
                 with urllib.request.urlopen(f"{base}/readyz", timeout=2) as r:
@@ -85,8 +76,9 @@ def main() -> int:
             print(f"serve smoke test: unexpected result {doc['caging_set']}", file=sys.stderr)
             return 1
         boundary = "cagenet-smoke"
-        fields = {"method": b"both", "mm_per_px": b"0.5"}
-        body = _form(boundary, fields, ("image", "square.png", _square_png()))
+        # the 40 mm square a worker warms up on (app/api/warmup.py)
+        fields = {"method": b"both", "mm_per_px": str(WARM_UP_MM_PER_PX).encode()}
+        body = _form(boundary, fields, ("image", "square.png", warm_up_image()))
         request = urllib.request.Request(
             f"{base}/v1/cages", body, {"Content-Type": f"multipart/form-data; boundary={boundary}"}
         )
