@@ -7,6 +7,7 @@ import threading
 import time
 
 import pytest
+from fastapi.testclient import TestClient
 
 from app.api import warmup
 from app.api.state import ServiceState
@@ -14,10 +15,10 @@ from app.api.warmup import WarmUp
 from tests.api.conftest import MakeClient
 
 
-def wait_ready(client: object, seconds: float = 120.0) -> dict[str, object]:
+def wait_ready(client: TestClient, seconds: float = 120.0) -> dict[str, object]:
     deadline = time.monotonic() + seconds
     while True:
-        r = client.get("/readyz")  # type: ignore[attr-defined]
+        r = client.get("/readyz")
         if r.status_code == 200 or time.monotonic() > deadline:
             return r.json()  # type: ignore[no-any-return]
         time.sleep(0.05)
