@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from app.core.vision.png import decode_png
 from app.errors import ImageDecodeError, ImageTooLargeError, UnsupportedImageTypeError
 
 __all__ = [
@@ -397,12 +398,17 @@ def decode_image(
             f"corrupt JPEG: more than {MAX_JPEG_SCANS} scans (encoders write up to about 10); refused "
             "before decoding, which reads the whole image once per scan"
         )
-    # old OS/2 bitmaps (12-byte header) come back grey with UNCHANGED; they have no alpha to keep
-    os2 = fmt is ImageFormat.BMP and data[14:18] == b"\x0c\x00\x00\x00"
-    flags = cv2.IMREAD_COLOR if os2 else cv2.IMREAD_UNCHANGED
-    raw = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
-    if raw is None or raw.size == 0:
-        raise ImageDecodeError(f"corrupt {fmt.value.upper()}: the decoder could not read it")
+    # the common PNG without libpng, whose zlib inflate was most of a PNG photo's decode (png.py);
+    # its samples are in the file's order, RGB(A), where OpenCV's are BGR(A)
+    raw = decode_png(data) if fmt is ImageFormat.PNG else None
+    bgr = raw is None
+    if raw is None:
+        # old OS/2 bitmaps (12-byte header) come back grey with UNCHANGED; they have no alpha to keep
+        os2 = fmt is ImageFormat.BMP and data[14:18] == b"\x0c\x00\x00\x00"
+        flags = cv2.IMREAD_COLOR if os2 else cv2.IMREAD_UNCHANGED
+        raw = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
+        if raw is None or raw.size == 0:
+            raise ImageDecodeError(f"corrupt {fmt.value.upper()}: the decoder could not read it")
     if raw.shape[0] != height or raw.shape[1] != width:
         raise ImageDecodeError(
             f"corrupt {fmt.value.upper()}: header says {width} x {height}, "
@@ -421,17 +427,19 @@ def decode_image(
     channels = 1 if raw.ndim == 2 else int(raw.shape[2])
     alpha: NDArray[np.bool_] | None = None
     if channels == 1:
-        rgb = cv2.cvtColor(raw, cv2.COLOR_GRAY2RGB)
+        rgb = cv2.cvtColor(np.ascontiguousarray(raw.reshape(raw.shape[:2])), cv2.COLOR_GRAY2RGB)
     elif channels == 2:  # grey + alpha
         rgb = cv2.cvtColor(np.ascontiguousarray(raw[:, :, 0]), cv2.COLOR_GRAY2RGB)
         alpha = raw[:, :, 1] >= 128
+    elif channels == 3 and not bgr:
+        rgb = raw
     elif channels == 3:
         # in place when the decoder's buffer allows: a second image-sized buffer per decode is a
         # fresh allocation the heap may fault in page by page
         inplace = raw.flags.c_contiguous and raw.flags.writeable
         rgb = cv2.cvtColor(raw, cv2.COLOR_BGR2RGB, dst=raw if inplace else None)
     elif channels == 4:
-        rgb = cv2.cvtColor(raw, cv2.COLOR_BGRA2RGB)
+        rgb = cv2.cvtColor(raw, cv2.COLOR_BGRA2RGB if bgr else cv2.COLOR_RGBA2RGB)
         alpha = raw[:, :, 3] >= 128
     else:
         raise ImageDecodeError(f"unsupported {fmt.value.upper()} with {channels} channels")
