@@ -132,21 +132,31 @@ def _distance_kernel(
     sv = 2.0 / max(h - 1, 1)
     su = 2.0 / max(w - 1, 1)
     lw = LUMINANCE_WEIGHT
+    # what depends on the column alone, once per column, in the same operations as per pixel so that
+    # every value is the same to the bit
+    us = np.empty(cols)
+    uu = np.empty((cols, 3))
+    for j in range(cols):
+        u = (c0 + j) * su - 1.0
+        us[j] = u
+        for c in range(3):
+            uu[j, c] = coef[3, c] * u * u
     for i in range(rows):
         v = (r0 + i) * sv - 1.0
-        base = np.empty(3)
-        lin_u = np.empty(3)
-        for c in range(3):
-            base[c] = coef[0, c] + coef[2, c] * v + coef[5, c] * v * v
-            lin_u[c] = coef[1, c] + coef[4, c] * v
+        base_l = coef[0, 0] + coef[2, 0] * v + coef[5, 0] * v * v
+        base_a = coef[0, 1] + coef[2, 1] * v + coef[5, 1] * v * v
+        base_b = coef[0, 2] + coef[2, 2] * v + coef[5, 2] * v * v
+        lin_l = coef[1, 0] + coef[4, 0] * v
+        lin_a = coef[1, 1] + coef[4, 1] * v
+        lin_b = coef[1, 2] + coef[4, 2] * v
         for j in range(cols):
-            u = (c0 + j) * su - 1.0
-            dl = lab[i, j, 0] - (base[0] + lin_u[0] * u + coef[3, 0] * u * u)
+            u = us[j]
+            dl = lab[i, j, 0] - (base_l + lin_l * u + uu[j, 0])
             if (sign > 0 and dl >= 0.0) or (sign < 0 and dl <= 0.0):
                 out[i, j] = 0.0
                 continue
-            da = lab[i, j, 1] - (base[1] + lin_u[1] * u + coef[3, 1] * u * u)
-            db = lab[i, j, 2] - (base[2] + lin_u[2] * u + coef[3, 2] * u * u)
+            da = lab[i, j, 1] - (base_a + lin_a * u + uu[j, 1])
+            db = lab[i, j, 2] - (base_b + lin_b * u + uu[j, 2])
             out[i, j] = np.sqrt(lw * dl * dl + da * da + db * db)
     return out
 
@@ -439,19 +449,30 @@ def _otsu(values: FloatImage) -> float:
     return float(level) / 255.0 * top
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _otsu_bin(value: np.float32, scale: np.float32) -> int:  # pragma: no cover - compiled
+    return int(min(max(value * scale, np.float32(0.0)), np.float32(255.0)))
+
+
 @njit(cache=True, nogil=True)
 def _otsu_level(values: NDArray[np.float32], scale: np.float32) -> int:  # pragma: no cover - compiled
     # the histogram of clip(values * scale, 0, 255) truncated to integers, and OpenCV's Otsu search over
     # it (imgproc/src/thresh.cpp, getThreshVal_Otsu), in its order of operations so that the level is
-    # the same: the scaled image and cv2's pass over it were two thirds of a threshold's time
+    # the same: the scaled image and cv2's pass over it were two thirds of a threshold's time.
+    # Four interleaved histograms: most values fall in a few background bins, and one histogram's
+    # increments of the same bin wait on each other (0.17 against 0.10 ms on 76,800 values).
+    parts = np.zeros((4, 256), dtype=np.int64)
+    n = values.size
+    whole = n - n % 4
+    for k in range(0, whole, 4):
+        for p in range(4):
+            parts[p, _otsu_bin(values[k + p], scale)] += 1
+    for k in range(whole, n):
+        parts[0, _otsu_bin(values[k], scale)] += 1
     hist = np.zeros(256, dtype=np.int64)
-    for k in range(values.size):
-        x = values[k] * scale
-        if x < 0:
-            x = np.float32(0.0)
-        elif x > 255:
-            x = np.float32(255.0)
-        hist[int(x)] += 1
+    for p in range(4):
+        for i in range(256):
+            hist[i] += parts[p, i]
     weight = 1.0 / values.size
     mu = 0.0
     for i in range(256):
