@@ -619,7 +619,7 @@ def _pick(
         if c.touches_border and c.bbox[2] * c.bbox[3] > SURFACE_FRACTION * h * w:
             region = labels == c.label
             filled = _fill_holes(region)
-            if filled.sum() > SURFACE_FRACTION * h * w:
+            if np.count_nonzero(filled) > SURFACE_FRACTION * h * w:
                 if surface is None:
                     surface, surface_filled = region, filled
                 continue
@@ -764,7 +764,7 @@ def _search_surface(
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
     inner = cv2.erode(board.view(np.uint8), kernel, iterations=2) > 0
     own = surface & inner
-    if own.sum() < 12:
+    if np.count_nonzero(own) < 12:
         return _Pick(None, None), *fallback
     model = _fit_surface_where(lab, own)
     dist = model.distance(lab, polarity, h, w)
@@ -881,7 +881,7 @@ def segment(
         boards = [
             (b, filled)
             for b, filled in ((first.surface, first.surface_filled), (first.obj, first.obj))
-            if b is not None and filled is not None and b.sum() > LARGE_FRACTION * hs * ws
+            if b is not None and filled is not None and np.count_nonzero(b) > LARGE_FRACTION * hs * ws
         ]
         for board, filled in boards:
             inner_pick, inner_model, inner_level = _search_surface(
@@ -907,11 +907,13 @@ def segment(
         # (sigma 0.6 px: 74.7 % -> 75.7 % of synthetic cases at the bar; 1.0 px rounds corners)
         lab_c = _blurred_lab(np.ascontiguousarray(view[r0:r1, c0:c1]), EDGE_BLUR_PX)
         dist_c = model.distance(lab_c, polarity, rh, rw, (r0, c0))
-        coarse = pick.obj.astype(np.uint8)
+        # the coarse mask's pixels repeated f times each way, only where the crop is (r0, c0 are
+        # multiples of f); rows and columns past hs * f, ws * f stay background
+        coarse = pick.obj[r0 // f : -(-r1 // f), c0 // f : -(-c1 // f)]
         if f > 1:
-            coarse = cv2.resize(coarse, (ws * f, hs * f), interpolation=cv2.INTER_NEAREST)
+            coarse = np.repeat(np.repeat(coarse, f, axis=0), f, axis=1)
         obj_c = np.zeros((r1 - r0, c1 - c0), dtype=bool)
-        part = coarse[r0:r1, c0:c1] > 0
+        part = coarse[: r1 - r0, : c1 - c0]
         obj_c[: part.shape[0], : part.shape[1]] = part
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
         core = cv2.erode(obj_c.astype(np.uint8), kernel, iterations=1 + f) > 0
@@ -952,4 +954,6 @@ def segment(
         full_edge[y : y + rh, x : x + rw] = edge
     bx, by, bw, bh = _bbox(full)
     timings["total"] = 1e3 * (time.perf_counter() - t0)
-    return Segmentation(full, (bx, by, bw, bh), int(full.sum()), method, full_edge, float(level), timings)
+    return Segmentation(
+        full, (bx, by, bw, bh), int(np.count_nonzero(full)), method, full_edge, float(level), timings
+    )
