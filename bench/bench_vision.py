@@ -1,7 +1,8 @@
 """Timing of the vision path (decode, segment, silhouette) on 640 x 480 photos, printed as markdown tables.
 
-1. Decoding: ``cv2.imdecode`` alone on the same bytes (the reference, the same IMREAD_UNCHANGED call
-   decode_image makes) against ``decode_image`` (header parse, limits, colour conversion), and their
+1. Decoding: ``cv2.imdecode`` alone on the same bytes (the reference: the IMREAD_UNCHANGED call
+   decode_image makes for a JPEG, and made for a PNG before app/core/vision/png.py) against
+   ``decode_image`` (header parse, limits, colour conversion; a common PNG without libpng), and their
    ratio.
 2. Per image, without and with GrabCut: ``segment`` alone (on the decoded RGB), ``silhouette`` alone (on
    that segmentation) and decode + segment + silhouette in a row. A segmentation or outline that raises

@@ -31,8 +31,14 @@ except ImportError:
     sys.exit("atheris is not installed: pip install atheris")
 
 # instrumented before anything imports them, or atheris sees no coverage there; not the modules with
-# numba kernels, which do not compile from instrumented bytecode
-NUMBA_MODULES = ["app.core.vision.segment", "app.core.geometry"]
+# numba kernels, which do not compile from instrumented bytecode (the image path reaches these five)
+NUMBA_MODULES = [
+    "app.core.distance_transform",
+    "app.core.geometry",
+    "app.core.vision.corners",
+    "app.core.vision.png",
+    "app.core.vision.segment",
+]
 with atheris.instrument_imports(include=["app.core.vision"], exclude=NUMBA_MODULES):
     import app.core.vision.decode
     import app.core.vision.pipeline
