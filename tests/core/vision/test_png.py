@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import struct
+import tracemalloc
 import zlib
 from pathlib import Path
 
@@ -276,3 +277,17 @@ def test_the_shared_photos_decode_as_libpng_does(path: Path) -> None:
     fast = decode_png(data)
     assert fast is not None
     np.testing.assert_array_equal(fast, libpng(data))
+
+
+def test_a_short_stream_declaring_many_pixels_is_left_to_libpng_without_a_large_buffer() -> None:
+    """A 6000 x 6000 RGBA header over four rows of data: the inflate stops where the data does, instead
+    of allocating the 144 MB the header promises (libpng then refuses the image)."""
+    rows = np.zeros((4, 6000, 4), np.uint8)
+    data = png(rows, 6, [0] * 4, ihdr=(6000, 6000, 8, 6, 0, 0, 0))
+    tracemalloc.start()
+    try:
+        assert decode_png(data) is None
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 4 * 6000 * 4 * 4  # a few times the data there is, not the 144 MB declared
